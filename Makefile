@@ -8,10 +8,11 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml setup.py $(wildcard src/*/setup.py)
+$(STAMP): pyproject.toml setup.py $(wildcard src/*/setup.py) deps/install_ros.sh deps/ros-jazzy.txt $(wildcard deps/tf2_msgs/*)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	deps/install_ros.sh $(VENV)
 	touch $(STAMP)
 
 demo: $(STAMP)

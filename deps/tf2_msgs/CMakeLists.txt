@@ -1,0 +1,21 @@
+# tf2_msgs/msg/TFMessage, the one message of tf2_msgs the graph uses, generated with rosidl as the
+# real package is. Built only where ROS 2 comes from PyPI (deps/install_ros.sh); a system ROS 2 has its own.
+cmake_minimum_required(VERSION 3.16)
+project(tf2_msgs)
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(geometry_msgs REQUIRED)
+find_package(Python3 REQUIRED COMPONENTS Interpreter Development NumPy)
+
+# The PyPI wheels' exported Python targets name the include directories of the machine that built
+# them (/opt/python/cp3XX-.../include, its numpy): point them at this interpreter's.
+foreach(dep builtin_interfaces std_msgs geometry_msgs)
+  if(TARGET ${dep}::${dep}__rosidl_generator_py)
+    set_target_properties(${dep}::${dep}__rosidl_generator_py PROPERTIES
+      INTERFACE_INCLUDE_DIRECTORIES "${Python3_INCLUDE_DIRS};${Python3_NumPy_INCLUDE_DIRS}")
+  endif()
+endforeach()
+
+rosidl_generate_interfaces(${PROJECT_NAME} "msg/TFMessage.msg" DEPENDENCIES geometry_msgs)
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
