@@ -1,4 +1,4 @@
-"""Installs the five ament_python packages of src/ into one venv for the no-ROS world.
+"""Installs the ament_python packages of src/ into one venv for the no-ROS world.
 
 Each package's own setup.py (used by colcon) and this file derive the console scripts
 from one convention, so there is no list to keep in sync: every module
@@ -11,9 +11,7 @@ from setuptools import setup
 
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT / "src" / "vs_common"))
-from vs_common.entry_points import console_scripts  # noqa: E402
-
-PACKAGES = ["vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim"]
+from vs_common.entry_points import PACKAGES, console_scripts  # noqa: E402
 
 package_dir = {}
 packages = []
@@ -24,13 +22,13 @@ for pkg in PACKAGES:
         packages.append(mod)
         package_dir[mod] = str(init.parent.relative_to(ROOT))
 
-scripts = ["vs = vs_common.cli:main"]
+scripts = ["vs = vs_tools.cli:main"]
 for pkg in PACKAGES:
     scripts += console_scripts(ROOT / "src" / pkg, pkg)
 
 setup(
     packages=packages,
     package_dir=package_dir,
-    package_data={"vs_common": ["config/*.xml"]},
+    package_data={"vs_runtime": ["config/*.xml"]},
     entry_points={"console_scripts": scripts},
 )

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parent.parent
-for package in ("vs_common", "vs_perception", "vs_control", "vs_sim"):
+for package in ("vs_runtime", "vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim", "vs_tools"):
     sys.path.insert(0, str(ROOT / "src" / package))
 
 from vs_sim.icaro_loop import IcaroScenario, simulate  # noqa: E402

@@ -35,7 +35,7 @@ import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-for package in ("vs_common", "vs_perception", "vs_control"):
+for package in ("vs_runtime", "vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim", "vs_tools"):
     sys.path.insert(0, str(ROOT / "src" / package))
 
 from vs_common.camera_model import PinholeCamera  # noqa: E402
@@ -198,4 +198,4 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     # `vs bench` runs this file with runpy, leaving its own command line in sys.argv: defaults then
-    main([] if "vs_common.cli" in sys.modules else sys.argv[1:])
+    main([] if "vs_tools.cli" in sys.modules else sys.argv[1:])

@@ -2,7 +2,7 @@
 
 The graph of config/graphs/marco_sim.yaml (sim, blob_detector, marco_kinematics with the composite
 law, pioneer_driver, and a recorder) runs at real_time_factor 1.0 in a private domain, launched
-in-process by vs_common.demo.graph_run. The sim publishes camera/image_raw (768x576 rgb8) stamped
+in-process by vs_tools.demo.graph_run. The sim publishes camera/image_raw (768x576 rgb8) stamped
 with sim time t; the detector answers with features stamped t, the controller with cmd_vel stamped
 t. Our own node (graph_run's) subscribes to /marco/camera/image_raw (reliable, depth 5),
 /marco/features and /marco/cmd_vel and notes time.monotonic() at each arrival, keyed by stamp:
@@ -38,7 +38,7 @@ import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-for package in ("vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim"):
+for package in ("vs_runtime", "vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim", "vs_tools"):
     sys.path.insert(0, str(ROOT / "src" / package))
 
 NS = "/marco"
@@ -55,9 +55,9 @@ def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]
     """Run the graph for ``seconds`` of sim time; arrival times (monotonic s) per topic and stamp, bag, domain."""
     domain = random.SystemRandom().randint(100, 230)
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    from vs_common.demo import graph_run, wait_sim_time
-    from vs_common.interfaces import Image, PolygonStamped, TwistStamped
-    from vs_common.ros import QoSProfile, ReliabilityPolicy
+    from vs_tools.demo import graph_run, wait_sim_time
+    from vs_runtime.interfaces import Image, PolygonStamped, TwistStamped
+    from vs_runtime.ros import QoSProfile, ReliabilityPolicy
 
     arrivals: dict[str, dict[int, float]] = {"image": {}, "features": {}, "cmd": {}}
 
@@ -90,7 +90,7 @@ def latencies_ms(arrivals: dict[str, dict[int, float]], first: str, then: str) -
 
 def compute_times_ms(bag: Path) -> tuple[dict[str, np.ndarray], int]:
     """Per-frame compute of the detector and of the composite law, in this process, on the recorded images."""
-    from vs_common.bag_analysis import read_topic
+    from vs_tools.bag_analysis import read_topic
     from vs_common.camera_model import PinholeCamera
     from vs_common.image import image_to_numpy
     from vs_control.ibvs import ImageBasedTask
@@ -130,7 +130,7 @@ def compute_times_ms(bag: Path) -> tuple[dict[str, np.ndarray], int]:
 
 def graph_reports(bag: Path) -> tuple[float, float]:
     """From the last diagnostics of the run: the detector's own mean ms per frame, the sim's real-time factor."""
-    from vs_common.bag_analysis import read_topic
+    from vs_tools.bag_analysis import read_topic
 
     values: dict[str, dict[str, str]] = {}
     for _, msg in read_topic(bag, "/diagnostics"):
@@ -193,4 +193,4 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     # `vs bench` runs this file with runpy, leaving its own command line in sys.argv: defaults then
-    main([] if "vs_common.cli" in sys.modules else sys.argv[1:])
+    main([] if "vs_tools.cli" in sys.modules else sys.argv[1:])

@@ -24,8 +24,8 @@ GOAL_OFFSET = np.array([-0.07, 0.0, 0.0])  # config/nxc100.yaml: nxc100_controll
 
 
 def run(calibration: Path, work: Path, ball: str, speed: float, seconds: float, settle: float) -> np.ndarray:
-    from vs_common.bag_analysis import read_topic, stamp_ns
-    from vs_common.demo import NXC100_TOPICS, graph_run, wait_sim_time
+    from vs_tools.bag_analysis import read_topic, stamp_ns
+    from vs_tools.demo import NXC100_TOPICS, graph_run, wait_sim_time
 
     bag = work / f"bag_{ball}_{speed}"
     args = {"calibration": str(calibration), "ball": ball, "speed": str(speed)}
@@ -45,7 +45,7 @@ def main(argv: list[str]) -> None:
     ap.add_argument("--settle", type=float, default=5.0)
     args = ap.parse_args(argv)
     os.environ.update(ROS_DOMAIN_ID=str(random.randint(100, 230)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    from vs_common.demo import calibrate_nxc100
+    from vs_tools.demo import calibrate_nxc100
 
     start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="bench_nxc100_") as tmp:
@@ -66,4 +66,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main([] if "vs_common.cli" in sys.modules else sys.argv[1:])
+    main([] if "vs_tools.cli" in sys.modules else sys.argv[1:])

@@ -29,10 +29,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parent.parent
-for package in ("vs_common", "vs_control", "vs_sim"):
+for package in ("vs_runtime", "vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim", "vs_tools"):
     sys.path.insert(0, str(ROOT / "src" / package))
 
-from vs_common.report import path_deviation, stereo_figure  # noqa: E402
+from vs_tools.report import path_deviation, stereo_figure  # noqa: E402
 from vs_control.stereo_features import StereoFeature  # noqa: E402
 from vs_sim.kinematic_servo import Scenario, measure  # noqa: E402
 

@@ -1,7 +1,7 @@
 """One-way latency and throughput between two processes: our runtime against bare Cyclone DDS.
 
 Four cases: a 640x480 rgb8 sensor_msgs/Image and a geometry_msgs/TwistStamped, each sent through
-vs_common.ros (Node, create_publisher/create_subscription, spin) and through bare cyclonedds
+vs_runtime.ros (Node, create_publisher/create_subscription, spin) and through bare cyclonedds
 (DomainParticipant, Topic, DataWriter, DataReader on a WaitSet) with the same generated types and
 the same QoS (reliable, keep-last 10, volatile, XCDR1). Every case runs in a fresh receiver process
 and a fresh sender process, so neither runtime sees the other's participant.
@@ -33,7 +33,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "src" / "vs_common"))
+for package in ("vs_runtime", "vs_common"):
+    sys.path.insert(0, str(ROOT / "src" / package))
 
 TOPIC = "/bench/transport"
 DEPTH = 10
@@ -45,7 +46,7 @@ TARGET_OVERHEAD = 1.20  # ours may cost at most 20% more than bare Cyclone DDS
 
 
 def message_type(kind: str) -> type:
-    from vs_common import interfaces
+    from vs_runtime import interfaces
 
     return {"image": interfaces.Image, "twist": interfaces.TwistStamped}[kind]
 
@@ -70,7 +71,7 @@ def bare_qos():
     from cyclonedds.qos import Policy, Qos
     from cyclonedds.util import duration
 
-    # what vs_common.embedded.qos gives QoSProfile(depth=10), spelled out by hand
+    # what vs_runtime.embedded.qos gives QoSProfile(depth=10), spelled out by hand
     return Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
                Policy.History.KeepLast(DEPTH), Policy.Durability.Volatile,
                Policy.DataRepresentation(use_cdrv0_representation=True))
@@ -79,7 +80,7 @@ def bare_qos():
 def bare_participant():
     from cyclonedds.domain import Domain, DomainParticipant
 
-    from vs_common.embedded.context import cyclone_config, domain_id
+    from vs_runtime.embedded.context import cyclone_config, domain_id
 
     did = domain_id()
     domain = Domain(did, cyclone_config())  # the same configuration our runtime loads
@@ -89,7 +90,7 @@ def bare_participant():
 def bare_topic(participant, kind: str):
     from cyclonedds.topic import Topic
 
-    from vs_common import _cyclone_bytes  # noqa: F401  (a Topic of a type with a bytes field needs it)
+    from vs_runtime import _cyclone_bytes  # noqa: F401  (a Topic of a type with a bytes field needs it)
 
     return Topic(participant, "rt" + TOPIC, message_type(kind))
 
@@ -112,7 +113,7 @@ def receive_bare(kind: str, handle) -> None:
 
 
 def receive_ours(kind: str, handle) -> None:
-    from vs_common.ros import ExternalShutdownException, Node, init, shutdown, spin
+    from vs_runtime.ros import ExternalShutdownException, Node, init, shutdown, spin
 
     init(args=[])
     node = Node("bench_receiver")
@@ -137,7 +138,7 @@ def publisher_bare(kind: str):
 
 
 def publisher_ours(kind: str):
-    from vs_common.ros import Node, init
+    from vs_runtime.ros import Node, init
 
     init(args=[])
     node = Node("bench_sender")
@@ -276,7 +277,7 @@ def report(kind: str, results: dict) -> None:
     print(f"  {'runtime':<14}{'median':>9}{'p90':>9}{'p99':>9}  {'received':>9}  {'msg/s':>8} {'(rounds)':<18}"
           f"{'rx CPU/msg':>10}")
     stats = {}
-    for impl, name in (("bare", "bare cyclone"), ("ours", "vs_common.ros")):
+    for impl, name in (("bare", "bare cyclone"), ("ours", "vs_runtime.ros")):
         r = results[impl]
         stats[impl] = percentiles_ms(r["latency_ns"])
         p50, p90, p99 = stats[impl]
@@ -345,4 +346,4 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     # `vs bench` runs this file with runpy, leaving its own command line in sys.argv: defaults then
-    main([] if "vs_common.cli" in sys.modules else sys.argv[1:])
+    main([] if "vs_tools.cli" in sys.modules else sys.argv[1:])

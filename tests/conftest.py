@@ -3,8 +3,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-for pkg in ("vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim"):
-    path = str(ROOT / "src" / pkg)
+for manifest in sorted((ROOT / "src").glob("*/package.xml")):
+    path = str(manifest.parent)
     if path not in sys.path:
         sys.path.insert(0, path)
 

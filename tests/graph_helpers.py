@@ -61,7 +61,7 @@ def private_env(**extra: str) -> dict[str, str]:
 
 
 def vs_command(*args: str) -> list[str]:
-    return [sys.executable, "-m", "vs_common.cli", *args]
+    return [sys.executable, "-m", "vs_tools.cli", *args]
 
 
 class OutputWatcher:
@@ -108,7 +108,7 @@ def spin_until(node, predicate, timeout: float, what: str, invariant=None, every
     ``invariant()`` must hold all along; ``every()`` runs each cycle (a stream of commands, say);
     ``context()`` adds to the AssertionError that names ``what`` after ``timeout`` s.
     """
-    from vs_common.ros import spin_once
+    from vs_runtime.ros import spin_once
 
     start = time.monotonic()
     while True:

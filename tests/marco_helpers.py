@@ -5,7 +5,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from graph_helpers import private_env
-from vs_common.demo import graph_run, wait_sim_time  # noqa: F401  (tests use both)
+from vs_tools.demo import graph_run, wait_sim_time  # noqa: F401  (tests use both)
 
 NS = "/marco"
 
@@ -22,8 +22,8 @@ def marco_graph(tmp_path: Path, monkeypatch, duration: float, **arguments):
 
 
 def latched_bool_publisher(node, topic: str):
-    from vs_common.interfaces import Bool
-    from vs_common.ros import qos_profile_latched
+    from vs_runtime.interfaces import Bool
+    from vs_runtime.ros import qos_profile_latched
 
     pub = node.create_publisher(Bool, topic, qos_profile_latched)
 

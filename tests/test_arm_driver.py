@@ -127,8 +127,8 @@ class Rig:
     """The test's node: the simulator (sim/joint_states out, sim/joint_velocity in) and the controller."""
 
     def __init__(self, publish_states: bool = True) -> None:
-        from vs_common.interfaces import Bool, DiagnosticArray, JointState
-        from vs_common.ros import Node, qos_profile_latched
+        from vs_runtime.interfaces import Bool, DiagnosticArray, JointState
+        from vs_runtime.ros import Node, qos_profile_latched
 
         self.node = Node("test_arm_rig")
         self._joint_state, self._bool = JointState, Bool
@@ -165,7 +165,7 @@ class Rig:
 
     def command(self, velocities, names=None, age_s: float = 0.0) -> int:
         """Publish a joint_velocity_cmd stamped ``age_s`` ago; its stamp in ns."""
-        from vs_common.ros import Duration
+        from vs_runtime.ros import Duration
 
         msg = self._joint_state(name=list(NAMES if names is None else names), position=[],
                                 velocity=[float(v) for v in velocities], effort=[])
@@ -222,7 +222,7 @@ def every_period(action, period: float = 0.05):
 @pytest.fixture
 def arm(start_node):
     """start(*params, publish_states=True) -> (rig, driver process, its output), in the test's private domain."""
-    from vs_common.ros import init, try_shutdown
+    from vs_runtime.ros import init, try_shutdown
 
     rigs: list[Rig] = []
 

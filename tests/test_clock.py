@@ -6,9 +6,9 @@ import time
 import pytest
 
 from graph_helpers import fresh_domain
-from vs_common.embedded.clock import Clock, ClockType, Duration, Time
-from vs_common.interfaces import Duration as DurationMsg
-from vs_common.interfaces import Time as TimeMsg
+from vs_runtime.embedded.clock import Clock, ClockType, Duration, Time
+from vs_runtime.interfaces import Duration as DurationMsg
+from vs_runtime.interfaces import Time as TimeMsg
 
 NS = 1_000_000_000
 
@@ -129,11 +129,11 @@ def test_system_and_steady_clocks_ignore_the_override():
 def test_a_node_with_use_sim_time_follows_clock_messages(monkeypatch):
     monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    from vs_common.embedded.context import Context
-    from vs_common.embedded.executor import SingleThreadedExecutor
-    from vs_common.embedded.node import Node
-    from vs_common.embedded.params import Parameter
-    from vs_common.interfaces import Clock as ClockMsg
+    from vs_runtime.embedded.context import Context
+    from vs_runtime.embedded.executor import SingleThreadedExecutor
+    from vs_runtime.embedded.node import Node
+    from vs_runtime.embedded.params import Parameter
+    from vs_runtime.interfaces import Clock as ClockMsg
 
     ctx = Context()
     ctx.init(["prog"])

@@ -15,9 +15,9 @@ pytestmark = pytest.mark.graph
 
 def test_features_match_ground_truth(tmp_path, monkeypatch):
     """Every detected blob centre within 0.5 px of the projected disc centre, order never changing."""
-    from vs_common.bag_analysis import compare_features, read_topic
-    from vs_common.launcher import Launcher, load_graph
-    from vs_common.demo import recorder_spec
+    from vs_tools.bag_analysis import compare_features, read_topic
+    from vs_tools.launcher import Launcher, load_graph
+    from vs_tools.demo import recorder_spec
 
     for key, value in private_env().items():
         monkeypatch.setenv(key, value)

@@ -432,7 +432,7 @@ def test_bad_arguments_raise_value_error_before_sending(silent_port, call):
 
 
 def test_emulator_runs_standalone():
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(ROOT / "src" / p) for p in ("vs_drivers", "vs_common")))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(str(ROOT / "src" / p) for p in ("vs_drivers", "vs_common", "vs_runtime")))
     proc = subprocess.Popen([sys.executable, "-m", "vs_drivers.hses_emulator", "--port", "0"],
                             stdout=subprocess.PIPE, text=True, env=env)
     try:

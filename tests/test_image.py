@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from vs_common.image import ENCODINGS, ImageFormatError, image_to_numpy, numpy_to_image
-from vs_common.interfaces import Header, Image
+from vs_runtime.interfaces import Header, Image
 
 RNG = np.random.default_rng(7)
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from vs_common.launcher import GraphError, NodeSpec, load_graph, parse_launch_arguments
-from vs_common.rosargs import load_params_file, parse_ros_args
+from vs_tools.launcher import GraphError, NodeSpec, load_graph, parse_launch_arguments
+from vs_runtime.rosargs import load_params_file, parse_ros_args
 
 ROOT = Path(__file__).resolve().parent.parent
 REAL_GRAPH = ROOT / "config" / "graphs" / "blobs_sim.yaml"

@@ -5,8 +5,8 @@ import io
 import sys
 import time
 
-from vs_common import launcher as launcher_module
-from vs_common.launcher import Launcher, NodeSpec, load_graph
+from vs_tools import launcher as launcher_module
+from vs_tools.launcher import Launcher, NodeSpec, load_graph
 
 # a stand-in node: says when it is ready, and on SIGINT when it got it and when it leaves
 NODE = """
@@ -29,7 +29,7 @@ def test_a_stop_first_node_is_gone_before_the_others_get_their_sigint(monkeypatc
                         lambda spec, inline: [sys.executable, "-c", NODE, spec.name,
                                               "0.4" if spec.stop_first else "0.0"])
     out = io.StringIO()
-    specs = [NodeSpec("vs_x", "a", "sim", "/"), NodeSpec("vs_common", "recorder", "recorder", "/", stop_first=True),
+    specs = [NodeSpec("vs_x", "a", "sim", "/"), NodeSpec("vs_tools", "recorder", "recorder", "/", stop_first=True),
              NodeSpec("vs_x", "b", "driver", "/")]
     launcher = Launcher(specs, out=out)
     launcher.start()
@@ -55,7 +55,7 @@ def test_a_stop_first_node_is_gone_before_the_others_get_their_sigint(monkeypatc
 
 def test_graph_files_make_recorders_stop_first(tmp_path):
     graph = tmp_path / "g.yaml"
-    graph.write_text("nodes:\n  - {package: vs_common, executable: recorder, name: rec}\n"
+    graph.write_text("nodes:\n  - {package: vs_tools, executable: recorder, name: rec}\n"
                      "  - {package: vs_perception, executable: blob_detector, name: det}\n")
     specs = {s.name: s for s in load_graph(graph, {})}
     assert specs["rec"].stop_first and not specs["det"].stop_first

@@ -16,7 +16,7 @@ LIMITS = {"v": 0.5, "w": 1.0, "pan": np.radians(80), "tilt": np.radians(50)}
 
 
 def _load(bag):
-    from vs_common.bag_analysis import load_servo_log
+    from vs_tools.bag_analysis import load_servo_log
 
     return load_servo_log(bag, NS)
 
@@ -55,7 +55,7 @@ def test_converges_exponentially_within_limits(tmp_path, monkeypatch, start):
     assert np.abs(log.head[:, 0]).max() <= LIMITS["pan"] + 1e-9
     assert np.abs(log.head[:, 1]).max() <= LIMITS["tilt"] + 1e-9
     if start["x"] == -0.35:  # one run is enough to check that the report is made from the recording
-        from vs_common import report
+        from vs_tools import report
 
         assert report.main(str(bag), str(tmp_path / "report")) == 0
         page = (tmp_path / "report" / "index.html").read_text()
@@ -111,7 +111,7 @@ def test_lost_pattern_null_command_then_resume_and_emergency_stop(tmp_path, monk
             action()
         wait_sim_time(node, 9.0)
     log = _load(bag)
-    from vs_common.bag_analysis import read_topic
+    from vs_tools.bag_analysis import read_topic
 
     # every frame without the pattern is answered by a zero command stamped with that frame
     lost = np.round(log.lost_t, 3)
@@ -141,7 +141,7 @@ def test_lost_pattern_null_command_then_resume_and_emergency_stop(tmp_path, monk
 
 
 def test_dead_controller_trips_the_driver_watchdog(tmp_path, monkeypatch):
-    from vs_common.bag_analysis import read_topic
+    from vs_tools.bag_analysis import read_topic
 
     # the sim waits for each unanswered frame: briefly here, where nobody will answer until the watchdog
     with marco_graph(tmp_path, monkeypatch, duration=240.0, x=-0.45, lockstep_timeout=0.2) as (launcher, node, bag):

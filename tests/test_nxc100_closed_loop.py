@@ -20,7 +20,7 @@ GOAL_OFFSET = np.array([-0.07, 0.0, 0.0])  # config/nxc100.yaml: nxc100_controll
 
 @pytest.fixture(scope="module")
 def calibration(tmp_path_factory):
-    from vs_common.demo import calibrate_nxc100
+    from vs_tools.demo import calibrate_nxc100
 
     mp = pytest.MonkeyPatch()
     for key, value in private_env().items():
@@ -51,8 +51,8 @@ def test_camera_to_base_does_better_than_the_thesis(calibration):
 
 
 def _track(tmp_path, monkeypatch, calibration, ball: str, seconds: float):
-    from vs_common.bag_analysis import read_topic, stamp_ns
-    from vs_common.demo import NXC100_TOPICS, graph_run, wait_sim_time
+    from vs_tools.bag_analysis import read_topic, stamp_ns
+    from vs_tools.demo import NXC100_TOPICS, graph_run, wait_sim_time
 
     for key, value in private_env().items():
         monkeypatch.setenv(key, value)

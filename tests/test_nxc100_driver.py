@@ -65,8 +65,8 @@ class Hand:
     """The test's node in one driver's namespace: publishes goals and e_stop, keeps what the driver says."""
 
     def __init__(self, namespace: str, name: str) -> None:
-        from vs_common.interfaces import Bool, DiagnosticArray, DiagnosticStatus, JointState, PointStamped
-        from vs_common.ros import Node, qos_profile_latched
+        from vs_runtime.interfaces import Bool, DiagnosticArray, DiagnosticStatus, JointState, PointStamped
+        from vs_runtime.ros import Node, qos_profile_latched
 
         self.node = Node(name)
         self.ns = namespace
@@ -98,7 +98,7 @@ class Hand:
                 self.diagnostics.append((self._level(s), s.message))
 
     def goal(self, xyz, frame: str = "base_link", age_s: float = 0.0) -> None:
-        from vs_common.ros import Duration
+        from vs_runtime.ros import Duration
 
         msg = self._point()
         msg.header.stamp = (self.node.get_clock().now() - Duration(seconds=age_s)).to_msg()
@@ -160,7 +160,7 @@ def _close(hand, proc: subprocess.Popen) -> None:
 @pytest.fixture(scope="module")
 def domain():
     """A private DDS domain for the module; the test process joins it."""
-    from vs_common.ros import init, try_shutdown
+    from vs_runtime.ros import init, try_shutdown
 
     env = private_env()
     saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
@@ -413,7 +413,7 @@ class FakeSim:
     """sim/joint_command -> sim/joint_states: joints move linearly, all arriving together; counts overlaps."""
 
     def __init__(self, hand: Hand) -> None:
-        from vs_common.interfaces import JointState
+        from vs_runtime.interfaces import JointState
 
         node = hand.node
         self._msg = JointState

@@ -249,8 +249,8 @@ class Hand:
     """The test's node: keeps the last images and joint states, sends joint commands."""
 
     def __init__(self) -> None:
-        from vs_common.interfaces import Image, JointState, PointStamped
-        from vs_common.ros import Node, QoSProfile
+        from vs_runtime.interfaces import Image, JointState, PointStamped
+        from vs_runtime.ros import Node, QoSProfile
 
         self.node = Node("test_nxc100_hand")
         self._joint_state = JointState
@@ -283,7 +283,7 @@ class Hand:
 
 
 def test_sim_node_publishes_stereo_pairs_and_moves_the_arm_on_command(start_node):
-    from vs_common.ros import init, try_shutdown
+    from vs_runtime.ros import init, try_shutdown
 
     proc, watch = start_node(["run", "vs_sim", "sim", "--ros-args", "-r", "__ns:=/nxc100", "-p", "scene:=nxc100",
                               "-p", "renderer:=tiny", "-p", "camera.noise_std:=2.0", "-p", "ball.mode:=tool"],
@@ -339,8 +339,8 @@ def test_sim_node_publishes_stereo_pairs_and_moves_the_arm_on_command(start_node
 def test_in_lockstep_the_sim_waits_for_the_answer_to_each_stereo_pair(start_node):
     import time
 
-    from vs_common.interfaces import Header, PointStamped
-    from vs_common.ros import init, spin_once, try_shutdown
+    from vs_runtime.interfaces import Header, PointStamped
+    from vs_runtime.ros import init, spin_once, try_shutdown
 
     proc, watch = start_node(["run", "vs_sim", "sim", "--ros-args", "-r", "__ns:=/nxc100", "-p", "scene:=nxc100",
                               "-p", "renderer:=tiny", "-p", "real_time_factor:=0.0",

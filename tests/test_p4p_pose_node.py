@@ -56,8 +56,8 @@ class VisionUnit:
     """This process's node: publishes camera_info and features, keeps what p4p_pose answers."""
 
     def __init__(self) -> None:
-        from vs_common.interfaces import CameraInfo, DiagnosticArray, PointStamped, PolygonStamped, PoseStamped
-        from vs_common.ros import Node
+        from vs_runtime.interfaces import CameraInfo, DiagnosticArray, PointStamped, PolygonStamped, PoseStamped
+        from vs_runtime.ros import Node
 
         self.node = Node("test_p4p_vision_unit")
         self.info_pub = self.node.create_publisher(CameraInfo, "camera/camera_info", 10)
@@ -87,13 +87,13 @@ class VisionUnit:
                         and self.diagnostics, 15.0, "p4p_pose and the vision unit see each other")
 
     def camera_info(self) -> None:
-        from vs_common.interfaces import Header
+        from vs_runtime.interfaces import Header
 
         self.info_pub.publish(camera_info_msg(CAMERA, Header(frame_id=CAMERA_FRAME)))
 
     def features(self, pixels, frame_id: str = "") -> int:
         """Publish ``pixels`` (Nx2) as features with a new stamp; that stamp in ns."""
-        from vs_common.interfaces import Header, Point32, Polygon, PolygonStamped, Time
+        from vs_runtime.interfaces import Header, Point32, Polygon, PolygonStamped, Time
 
         self.stamp_ns += 33_000_000
         header = Header(stamp=Time(sec=self.stamp_ns // 10 ** 9, nanosec=self.stamp_ns % 10 ** 9), frame_id=frame_id)
@@ -127,7 +127,7 @@ def _ns(stamp) -> int:
 @pytest.fixture
 def p4p(start_node):
     """start(*params) -> (vision unit, node output), the node running in the test's private domain."""
-    from vs_common.ros import init, try_shutdown
+    from vs_runtime.ros import init, try_shutdown
 
     units: list[VisionUnit] = []
 

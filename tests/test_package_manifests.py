@@ -33,3 +33,21 @@ def test_package_xml_declares_every_imported_package(package):
     needed = {name for name in imported if name in PACKAGES and name != package}
     needed |= {ROSDEP[name] for name in imported if name in ROSDEP}
     assert needed <= declared, f"{package}/package.xml lacks {sorted(needed - declared)}"
+
+
+# What each layer may import of the project's own packages: the runtime stands alone, the helpers
+# build on it, node packages on both (and on each other's algorithms), and only the tools see all.
+LAYERS = {"vs_runtime": set(), "vs_common": {"vs_runtime"}}
+NODE_PACKAGES = ("vs_perception", "vs_control", "vs_drivers", "vs_sim")
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_layers(package):
+    own = {name for name in _imports(package) if name in PACKAGES and name != package}
+    if package in LAYERS:
+        allowed = LAYERS[package]
+    elif package in NODE_PACKAGES:
+        allowed = {"vs_runtime", "vs_common", *NODE_PACKAGES}
+    else:
+        allowed = set(PACKAGES)
+    assert own <= allowed, f"{package} imports {sorted(own - allowed)}, above its layer"

@@ -5,9 +5,9 @@ import textwrap
 
 import pytest
 
-from vs_common.embedded.context import Context
-from vs_common.embedded.node import Node
-from vs_common.embedded.params import (
+from vs_runtime.embedded.context import Context
+from vs_runtime.embedded.node import Node
+from vs_runtime.embedded.params import (
     InvalidParameterTypeException,
     Parameter,
     ParameterAlreadyDeclaredException,

@@ -240,8 +240,8 @@ class Hand:
     """The test's node in the driver's domain: publishes a command at 10 Hz while one is set, keeps /odom."""
 
     def __init__(self) -> None:
-        from vs_common.interfaces import Bool, JointState, Odometry, TwistStamped
-        from vs_common.ros import Node, qos_profile_latched
+        from vs_runtime.interfaces import Bool, JointState, Odometry, TwistStamped
+        from vs_runtime.ros import Node, qos_profile_latched
 
         self.node = Node("test_pioneer_hand")
         self._twist, self._joints, self._bool = TwistStamped, JointState, Bool
@@ -267,7 +267,7 @@ class Hand:
         self.e_stop_pub.publish(self._bool(data=value))
 
     def _publish(self) -> None:
-        from vs_common.ros import Duration
+        from vs_runtime.ros import Duration
 
         v, w, pan, tilt = self.command
         stamp = (self.node.get_clock().now() - Duration(seconds=self.age_s)).to_msg()
@@ -282,7 +282,7 @@ class Hand:
 
     def spin_until(self, predicate, timeout: float, what: str, invariant=None) -> float:
         """Spin (publishing) until ``predicate``; ``invariant`` is asserted all along. Returns the time taken."""
-        from vs_common.ros import spin_once
+        from vs_runtime.ros import spin_once
 
         start = time.monotonic()
         while True:
@@ -304,7 +304,7 @@ class Hand:
 
 
 def test_driver_node_drives_the_emulated_robot_and_owns_safety(start_node):
-    from vs_common.ros import init, try_shutdown
+    from vs_runtime.ros import init, try_shutdown
 
     robot, camera = PioneerEmulator().start(), EviEmulator().start()
     hand = None

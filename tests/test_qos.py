@@ -7,8 +7,8 @@ import itertools
 import pytest
 from cyclonedds.qos import Policy
 
-from vs_common.embedded.node import qos_from_cyclone
-from vs_common.embedded.qos import (
+from vs_runtime.embedded.node import qos_from_cyclone
+from vs_runtime.embedded.qos import (
     DurabilityPolicy,
     HistoryPolicy,
     QoSProfile,

@@ -23,8 +23,8 @@ def _messages(bag) -> dict[str, list[tuple[int, bytes]]]:
 
 
 def test_record_then_play_gives_the_same_messages_and_timing(tmp_path, monkeypatch):
-    from vs_common.demo import recorder_spec
-    from vs_common.launcher import Launcher, load_graph
+    from vs_tools.demo import recorder_spec
+    from vs_tools.launcher import Launcher, load_graph
 
     env = private_env()
     for key, value in env.items():

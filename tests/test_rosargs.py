@@ -5,7 +5,7 @@ import textwrap
 
 import pytest
 
-from vs_common.rosargs import (
+from vs_runtime.rosargs import (
     RemapRule,
     RosArgsError,
     expand_topic_name,
@@ -267,8 +267,8 @@ def test_exponent_notation_in_a_parameter_file_is_a_double(tmp_path):
 # -- rules as a node applies them (global arguments of the process, local ones of the node) ---------
 
 def _node(global_args: list[str], cli_args: list[str] | None = None, **kw):
-    from vs_common.embedded.context import Context
-    from vs_common.embedded.node import Node
+    from vs_runtime.embedded.context import Context
+    from vs_runtime.embedded.node import Node
 
     ctx = Context()
     ctx.init(["prog", "--ros-args", *global_args])

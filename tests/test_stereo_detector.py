@@ -77,8 +77,8 @@ class Webcams:
     """This process's node: publishes stereo pairs (rgb8) and keeps what the detector answers."""
 
     def __init__(self) -> None:
-        from vs_common.interfaces import DiagnosticArray, DisparityImage, Image, PointStamped
-        from vs_common.ros import Node, QoSProfile
+        from vs_runtime.interfaces import DiagnosticArray, DisparityImage, Image, PointStamped
+        from vs_runtime.ros import Node, QoSProfile
 
         self.node = Node("test_stereo_webcams")
         self.left = self.node.create_publisher(Image, f"{NS}/left/image_raw", QoSProfile(depth=5))
@@ -101,7 +101,7 @@ class Webcams:
 
     def publish(self, left_bgr: np.ndarray, right_bgr: np.ndarray, left_ns: int, right_ns: int) -> None:
         from vs_common.image import numpy_to_image
-        from vs_common.interfaces import Header, Time
+        from vs_runtime.interfaces import Header, Time
 
         for pub, bgr, stamp in ((self.left, left_bgr, left_ns), (self.right, right_bgr, right_ns)):
             header = Header(stamp=Time(sec=stamp // 10 ** 9, nanosec=stamp % 10 ** 9), frame_id="")
@@ -138,7 +138,7 @@ def domain():
 
 @pytest.fixture(scope="module")
 def webcams(domain):
-    from vs_common.ros import init, try_shutdown
+    from vs_runtime.ros import init, try_shutdown
 
     init(args=[])
     cams = Webcams()
@@ -315,8 +315,8 @@ def test_calibrate_from_saved_pairs_writes_yaml_the_detector_reads(board_pairs, 
 def test_calibrate_from_live_topics_keeps_board_pairs_at_the_minimum_interval(domain, webcams, board_pairs,
                                                                            tmp_path):
     from vs_common.image import numpy_to_image
-    from vs_common.interfaces import Header, Time
-    from vs_common.ros import spin_once
+    from vs_runtime.interfaces import Header, Time
+    from vs_runtime.ros import spin_once
 
     ns, count = "/calib", 6
     command = [sys.executable, "-c", "import sys; from vs_perception.calibrate_stereo import main; "

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from graph_helpers import private_env
-from vs_common.bag_analysis import load_stereo_servo_log
-from vs_common.demo import graph_run, wait_sim_time
-from vs_common.report import path_deviation
-from vs_common.rosargs import load_params_file
+from vs_tools.bag_analysis import load_stereo_servo_log
+from vs_tools.demo import graph_run, wait_sim_time
+from vs_tools.report import path_deviation
+from vs_runtime.rosargs import load_params_file
 from vs_control.hp3jc import Hp3jc
 
 pytestmark = pytest.mark.graph
@@ -51,8 +51,8 @@ def test_taught_goal_features_are_what_the_simulated_rig_sees_at_the_goal():
 
 def _blackout(marks: dict, value: bool):
     """An action for _run: the simulated cameras go grey (True) or come back (False)."""
-    from vs_common.interfaces import Bool
-    from vs_common.ros import qos_profile_latched
+    from vs_runtime.interfaces import Bool
+    from vs_runtime.ros import qos_profile_latched
 
     def act(node):
         if "pub" not in marks:
@@ -82,7 +82,7 @@ def test_3d_points_servo_the_arm_to_the_goal_on_a_straight_path_and_a_lost_patte
     path = log.rig_xyz[log.rig_t <= t_stop]
     deviation = path_deviation(path)
     assert deviation < 0.03, f"the rig strayed {deviation * 1000:.0f} mm from the straight line"
-    from vs_common import report  # the report is made from the recording alone
+    from vs_tools import report  # the report is made from the recording alone
 
     page, rows = report.stereo_ibvs_report(tmp_path / "bag", tmp_path / "report")
     rows = dict(rows)

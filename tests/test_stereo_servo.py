@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vs_common.report import path_deviation
+from vs_tools.report import path_deviation
 from vs_control.stereo_features import StereoFeature
 from vs_sim.kinematic_servo import Scenario, measure
 

@@ -78,12 +78,12 @@ def test_features_flow_between_two_hosts_and_nowhere_else(two_hosts):
     sniff_out = OutputWatcher(sniff)
     assert sniff_out.wait_for(lambda l: l == "sniffing", 10), sniff_out.text()
     procs = [
-        in_ns(a, py, "-m", "vs_common.cli", "run", "vs_sim", "sim", "--ros-args", "-r", "__ns:=/marco",
+        in_ns(a, py, "-m", "vs_tools.cli", "run", "vs_sim", "sim", "--ros-args", "-r", "__ns:=/marco",
               "--params-file", params),
-        in_ns(b, py, "-m", "vs_common.cli", "run", "vs_perception", "blob_detector", "--ros-args",
+        in_ns(b, py, "-m", "vs_tools.cli", "run", "vs_perception", "blob_detector", "--ros-args",
               "-r", "__ns:=/marco", "--params-file", params),
     ]
-    echo = subprocess.run(["ip", "netns", "exec", b, py, "-m", "vs_common.cli", "topic", "echo",
+    echo = subprocess.run(["ip", "netns", "exec", b, py, "-m", "vs_tools.cli", "topic", "echo",
                            "/marco/features", "-n", "5", "--spin-time", "15", "--duration", "15"],
                           capture_output=True, text=True, env=env, timeout=60)
     for p in procs:

@@ -23,9 +23,9 @@ from cyclonedds.util import duration
 from graph_helpers import fresh_domain
 from rosbags.typesys.base import Nodetype
 
-from vs_common import ros
-from vs_common.embedded.executor import SingleThreadedExecutor
-from vs_common.interfaces import (
+from vs_runtime import ros
+from vs_runtime.embedded.executor import SingleThreadedExecutor
+from vs_runtime.interfaces import (
     CameraInfo,
     Image,
     Point32,
@@ -297,7 +297,7 @@ def test_garbage_and_wrong_types_are_refused_and_never_sent(runtime):
 @pytest.fixture
 def private_context(monkeypatch):
     """A context of its own (not the process default one), on a private loopback domain."""
-    from vs_common.embedded.context import Context
+    from vs_runtime.embedded.context import Context
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -307,8 +307,8 @@ def private_context(monkeypatch):
 
 
 def subscribed_node(ctx):
-    from vs_common.embedded.node import Node
-    from vs_common.interfaces import String
+    from vs_runtime.embedded.node import Node
+    from vs_runtime.interfaces import String
 
     node = Node("lifecycle", context=ctx, enable_rosout=False)
     node.create_subscription(String, "chatter", lambda msg: None, 10)
@@ -330,7 +330,7 @@ def test_the_context_can_be_initialised_again_after_spinning(private_context):
 
 
 def test_spin_once_in_a_loop_does_not_pile_up_dds_entities(private_context):
-    from vs_common.embedded import spin_once
+    from vs_runtime.embedded import spin_once
 
     ctx = private_context
     node = subscribed_node(ctx)

@@ -3,27 +3,16 @@
 <package format="3">
   <name>vs_common</name>
   <version>0.1.0</version>
-  <description>Runtime (rclpy or ROS-2-compatible Cyclone DDS), interfaces, image/numpy, SE(3) helpers, launcher, recorder, vs CLI</description>
+  <description>Helpers shared by the nodes: image and numpy, SE(3), pinhole camera, diagnostics, parameters</description>
   <maintainer email="dev@visual-servoing.invalid">Visual servoing team</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>vs_runtime</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>stereo_msgs</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
-  <exec_depend>tf2_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>trajectory_msgs</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>rosbag2_py</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -6,4 +6,4 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.realpath(__file__))), "vs_common"))
 from vs_common.entry_points import ament_setup  # noqa: E402
 
-ament_setup("vs_common", "Runtime (rclpy or ROS-2-compatible Cyclone DDS), interfaces, image/numpy, SE(3) helpers, launcher, recorder, vs CLI", share_globs=("launch/*.py",))
+ament_setup("vs_common", "Helpers shared by the nodes: image and numpy, SE(3), pinhole camera, diagnostics, parameters")

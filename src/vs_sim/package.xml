@@ -7,6 +7,7 @@
   <maintainer email="dev@visual-servoing.invalid">Visual servoing team</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>vs_runtime</exec_depend>
   <exec_depend>vs_common</exec_depend>
   <exec_depend>vs_control</exec_depend>
   <exec_depend>vs_perception</exec_depend>

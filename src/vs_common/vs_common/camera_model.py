@@ -80,7 +80,7 @@ class PinholeCamera:
 def camera_info_msg(camera: PinholeCamera, header=None, distortion: list[float] | None = None,
                     projection: np.ndarray | None = None):
     """sensor_msgs/CameraInfo of a camera (plumb_bob distortion, identity rectification)."""
-    from vs_common.interfaces import CameraInfo
+    from vs_runtime.interfaces import CameraInfo
 
     P = np.hstack((camera.K, np.zeros((3, 1)))) if projection is None else np.asarray(projection, float)
     msg = CameraInfo(height=camera.height, width=camera.width, distortion_model="plumb_bob",

@@ -8,7 +8,7 @@ DIAGNOSTICS_TOPIC = "/diagnostics"
 def diagnostic_array(stamp, name: str, level: int, message: str, values: dict | None = None,
                      hardware_id: str = ""):
     """A DiagnosticArray with one status; ``level`` is OK, WARN, ERROR or STALE."""
-    from vs_common.interfaces import DiagnosticArray, DiagnosticStatus, KeyValue
+    from vs_runtime.interfaces import DiagnosticArray, DiagnosticStatus, KeyValue
 
     if level not in (OK, WARN, ERROR, STALE):
         raise ValueError(f"diagnostic level must be OK, WARN, ERROR or STALE, got {level}")

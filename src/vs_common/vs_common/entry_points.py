@@ -9,6 +9,9 @@ from pathlib import Path
 
 NODE_SUFFIX = "_node"
 
+# The ament packages of src/, runtime and helpers first (what a node package may depend on).
+PACKAGES = ("vs_runtime", "vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim", "vs_tools")
+
 
 def node_executables(package_root: Path, package: str) -> list[str]:
     """Names of the executables of ``package`` whose source tree is ``package_root``."""

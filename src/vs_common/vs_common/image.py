@@ -44,7 +44,7 @@ def image_to_numpy(msg) -> np.ndarray:
 
 def numpy_to_image(array: np.ndarray, encoding: str, header=None):
     """An Image message holding ``array`` (HxW or HxWx3) in ``encoding``, tightly packed, little-endian."""
-    from vs_common.interfaces import Image
+    from vs_runtime.interfaces import Image
 
     if encoding not in ENCODINGS:
         raise ImageFormatError(f"unsupported encoding {encoding!r}: expected one of {sorted(ENCODINGS)}")

@@ -53,7 +53,7 @@ def from_position_quaternion(position, quat_xyzw) -> np.ndarray:
 
 
 def transform_stamped_msg(T: np.ndarray, parent: str, child: str, stamp):
-    from vs_common.interfaces import TransformStamped
+    from vs_runtime.interfaces import TransformStamped
 
     msg = TransformStamped(child_frame_id=child)
     msg.header.frame_id, msg.header.stamp = parent, stamp

@@ -38,8 +38,8 @@ class _Collector:
     """The calibration's hand in the graph: goals out, joint angles and stereo points in."""
 
     def __init__(self, ns: str, use_sim_time: bool) -> None:
-        from vs_common.interfaces import JointState, PointStamped
-        from vs_common.ros import Node, Parameter, init
+        from vs_runtime.interfaces import JointState, PointStamped
+        from vs_runtime.ros import Node, Parameter, init
 
         init(args=[])
         # goals are stamped with the graph's clock: the driver refuses goals from another time base
@@ -67,7 +67,7 @@ class _Collector:
         self.points.append((time.monotonic(), np.array([msg.point.x, msg.point.y, msg.point.z])))
 
     def spin_until(self, predicate, timeout: float) -> bool:
-        from vs_common.ros import spin_once
+        from vs_runtime.ros import spin_once
 
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -84,7 +84,7 @@ class _Collector:
         self.goal_pub.publish(msg)
 
     def close(self) -> None:
-        from vs_common.ros import try_shutdown
+        from vs_runtime.ros import try_shutdown
 
         self.node.destroy_node()
         try_shutdown()

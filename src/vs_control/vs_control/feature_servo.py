@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from vs_common.camera_model import camera_from_info
-from vs_common.interfaces import CameraInfo, Point32, Polygon, PolygonStamped
+from vs_runtime.interfaces import CameraInfo, Point32, Polygon, PolygonStamped
 from vs_common.params_util import declare_params
-from vs_common.ros import Time, qos_profile_latched
+from vs_runtime.ros import Time, qos_profile_latched
 from vs_control.ibvs import ImageBasedTask
 from vs_control.interaction import DepthChoice
 from vs_perception.pose import point_depths, square_target

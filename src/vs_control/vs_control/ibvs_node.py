@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vs_common.interfaces import PolygonStamped, TwistStamped
-from vs_common.ros import Node, run_node
+from vs_runtime.interfaces import PolygonStamped, TwistStamped
+from vs_runtime.ros import Node, run_node
 from vs_control.feature_servo import FeatureServo
 
 

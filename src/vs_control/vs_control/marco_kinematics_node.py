@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vs_common.interfaces import JointState, PolygonStamped, TwistStamped
+from vs_runtime.interfaces import JointState, PolygonStamped, TwistStamped
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, run_node
+from vs_runtime.ros import Node, run_node
 from vs_control.feature_servo import FeatureServo
 from vs_control.marco_kinematics import MarcoKinematics, MarcoParams
 

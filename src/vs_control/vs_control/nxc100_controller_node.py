@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vs_common.interfaces import PointStamped
+from vs_runtime.interfaces import PointStamped
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, Time, run_node
+from vs_runtime.ros import Node, Time, run_node
 from vs_control.hp3jc import Hp3jc, UnreachableError
 from vs_control.rigid_fit import load_fit
 

@@ -20,9 +20,9 @@ from __future__ import annotations
 import numpy as np
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
-from vs_common.interfaces import DiagnosticArray, Float64MultiArray, JointState, PolygonStamped, TwistStamped
+from vs_runtime.interfaces import DiagnosticArray, Float64MultiArray, JointState, PolygonStamped, TwistStamped
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, Time, qos_profile_latched, run_node
+from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
 from vs_common.transforms import from_position_quaternion
 from vs_control.hp3jc import Hp3jc
 from vs_control.stereo_features import StereoServoTask, target_points

@@ -25,9 +25,9 @@ import math
 from typing import NamedTuple, Sequence
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
-from vs_common.interfaces import Bool, DiagnosticArray, JointState
+from vs_runtime.interfaces import Bool, DiagnosticArray, JointState
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, Time, qos_profile_latched, run_node
+from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
 from vs_control.hp3jc import Hp3jc
 from vs_drivers.command_guard import CommandGuard
 from vs_drivers.guarded_driver import GuardedDriver

@@ -7,7 +7,7 @@ watchdog's hold, the stamp of the stops they send of their own accord, and a sto
 """
 from __future__ import annotations
 
-from vs_common.ros import Time
+from vs_runtime.ros import Time
 from vs_drivers.command_guard import stop_on_exit
 
 

@@ -83,7 +83,7 @@ class SimBackend(ArmBackend):
 
     def __init__(self, node, position_tolerance: float = 2e-3, velocity_tolerance: float = 1e-2,
                  timeout_factor: float = 3.0, timeout_margin: float = 2.0) -> None:
-        from vs_common.interfaces import JointState
+        from vs_runtime.interfaces import JointState
 
         for name, value in (("position_tolerance", position_tolerance), ("velocity_tolerance", velocity_tolerance),
                             ("timeout_factor", timeout_factor), ("timeout_margin", timeout_margin)):

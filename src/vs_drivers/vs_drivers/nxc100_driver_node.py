@@ -27,9 +27,9 @@ import math
 import numpy as np
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
-from vs_common.interfaces import Bool, DiagnosticArray, DiagnosticStatus, JointState, PointStamped
+from vs_runtime.interfaces import Bool, DiagnosticArray, DiagnosticStatus, JointState, PointStamped
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, Time, qos_profile_latched, run_node
+from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
 from vs_control.hp3jc import Hp3jc, UnreachableError
 from vs_drivers.nxc100_backends import JOINT_NAMES, ArmBackend, SimBackend
 from vs_drivers.ptp_queue import GoalQueue, GoalQueueParams

@@ -50,7 +50,7 @@ class SimBackend(PioneerBackend):
     """The pybullet model behind topics: sim/cmd_vel and sim/pan_tilt/cmd out, sim/odom and sim/joint_states in."""
 
     def __init__(self, node) -> None:
-        from vs_common.interfaces import JointState, Odometry, TwistStamped
+        from vs_runtime.interfaces import JointState, Odometry, TwistStamped
 
         self._twist_type, self._joint_type = TwistStamped, JointState
         self._base = node.create_publisher(TwistStamped, "sim/cmd_vel", 10)

@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
-from vs_common.interfaces import Bool, DiagnosticArray, JointState, Odometry, TwistStamped
+from vs_runtime.interfaces import Bool, DiagnosticArray, JointState, Odometry, TwistStamped
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, Time, qos_profile_latched, run_node
+from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
 from vs_control.marco_kinematics import MarcoParams
 from vs_drivers.command_guard import CommandGuard
 from vs_drivers.guarded_driver import GuardedDriver

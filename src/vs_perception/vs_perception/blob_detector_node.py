@@ -12,8 +12,8 @@ import time
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.image import ImageFormatError, image_to_numpy
 from vs_common.params_util import declare_params
-from vs_common.interfaces import DiagnosticArray, Image, Point32, Polygon, PolygonStamped
-from vs_common.ros import Node, QoSProfile, ReliabilityPolicy, run_node
+from vs_runtime.interfaces import DiagnosticArray, Image, Point32, Polygon, PolygonStamped
+from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, run_node
 from vs_perception.blobs import BlobParams, BlobTracker, find_blobs
 
 

@@ -142,8 +142,8 @@ def collect_live_pairs(ns: str, board: tuple[int, int], count: int, min_interval
 
     Returns the pairs kept when ``count`` is reached or ``timeout_s`` (wall clock) has passed.
     """
-    from vs_common.interfaces import Image
-    from vs_common.ros import Node, QoSProfile, ReliabilityPolicy, Time, init, spin_once, try_shutdown
+    from vs_runtime.interfaces import Image
+    from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, Time, init, spin_once, try_shutdown
     from vs_perception.stereo_detector_node import StampPairer
 
     if count < 1:

@@ -20,9 +20,9 @@ import numpy as np
 
 from vs_common.camera_model import PinholeCamera, camera_from_info
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
-from vs_common.interfaces import CameraInfo, DiagnosticArray, Header, PointStamped, PolygonStamped, PoseStamped
+from vs_runtime.interfaces import CameraInfo, DiagnosticArray, Header, PointStamped, PolygonStamped, PoseStamped
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, run_node
+from vs_runtime.ros import Node, run_node
 from vs_common.transforms import quaternion, transform_points
 from vs_perception.pose import circle_points, square_centre, target_pose
 

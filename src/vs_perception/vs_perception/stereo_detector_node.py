@@ -31,9 +31,9 @@ import numpy as np
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.image import ImageFormatError, image_to_numpy, numpy_to_image
-from vs_common.interfaces import DiagnosticArray, DisparityImage, Header, Image, PointStamped, RegionOfInterest
+from vs_runtime.interfaces import DiagnosticArray, DisparityImage, Header, Image, PointStamped, RegionOfInterest
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, QoSProfile, ReliabilityPolicy, Time, run_node
+from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, Time, run_node
 from vs_perception.ball_detection import DetectionParams, DetectionStats, detect_ball, disparity_for_range
 from vs_perception.stereo import BlockMatchParams, Rectifier, StereoCalibration, compute_disparity
 

@@ -17,7 +17,7 @@ from scipy.signal import firwin
 from scipy.spatial.transform import Rotation
 
 from vs_common.camera_model import PinholeCamera
-from vs_common.rosargs import load_params_file
+from vs_runtime.rosargs import load_params_file
 from vs_control.icaro import IcaroRobot, ImagePD, PositionPD, check_rotation
 from vs_perception.pose import circle_points, square_centre, target_pose
 

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from vs_common.rosargs import load_params_file
+from vs_runtime.rosargs import load_params_file
 from vs_control.stereo_features import StereoServoTask, target_points
 from vs_control.stereo_rig import ParallelStereoRig
 

@@ -28,11 +28,11 @@ import numpy as np
 from vs_common.camera_model import PinholeCamera, camera_info_msg
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.image import numpy_to_image
-from vs_common.interfaces import (
+from vs_runtime.interfaces import (
     Bool, CameraInfo, Clock, DiagnosticArray, Header, Image, JointState, Odometry, Point, Point32, PointStamped,
     Polygon, PolygonStamped, TFMessage, TwistStamped, get_message)
 from vs_common.params_util import declare_params
-from vs_common.ros import Node, QoSProfile, Time, run_node
+from vs_runtime.ros import Node, QoSProfile, Time, run_node
 from vs_common.transforms import invert, quaternion, transform_points, transform_stamped_msg
 from vs_control.marco_kinematics import MarcoKinematics, MarcoParams
 from vs_sim import nxc100_scene as nxc

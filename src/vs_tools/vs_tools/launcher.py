@@ -31,11 +31,10 @@ from typing import Any
 
 import yaml
 
-from vs_common.entry_points import node_module
-from vs_common.rosargs import RosArgsError, validate_namespace, validate_node_name
+from vs_common.entry_points import PACKAGES, node_module
+from vs_runtime.rosargs import RosArgsError, validate_namespace, validate_node_name
 
 _ARG = re.compile(r"\$\(arg ([A-Za-z_][A-Za-z0-9_]*)\)")
-PACKAGES = ("vs_common", "vs_perception", "vs_control", "vs_drivers", "vs_sim")
 
 
 class GraphError(ValueError):
@@ -185,7 +184,7 @@ def load_graph(path: str | Path, arguments: dict[str, str] | None = None) -> lis
         specs.append(NodeSpec(package, executable, name, ns, files, inline,
                               {str(k): str(v) for k, v in remaps.items()}, bool(entry.get("required", True)),
                               [str(a) for a in subst(entry.get("arguments") or [], ctx)],
-                              stop_first=(package, executable) == ("vs_common", "recorder")))
+                              stop_first=(package, executable) == ("vs_tools", "recorder")))
     return specs
 
 

@@ -1,13 +1,13 @@
 """Start a graph file (config/graphs/*.yaml) under real ROS 2: the same nodes, parameters and remaps as `vs launch`.
 
-    ros2 launch vs_common graph.launch.py graph:=/path/to/config/graphs/blobs_sim.yaml args:="driver:=sim"
+    ros2 launch vs_tools graph.launch.py graph:=/path/to/config/graphs/blobs_sim.yaml args:="driver:=sim"
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from vs_common.launcher import load_graph, parse_launch_arguments
+from vs_tools.launcher import load_graph, parse_launch_arguments
 
 
 def _nodes(context):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vs_common.bag_analysis import ServoLog, StereoServoLog, load_servo_log
+from vs_tools.bag_analysis import ServoLog, StereoServoLog, load_servo_log
 
 
 def _plt():
@@ -143,7 +143,7 @@ img{{max-width:640px}}figcaption{{font-size:90%;color:#444;max-width:640px}}</st
 
 
 def marco_report(bag: Path, out: Path) -> Path:
-    from vs_common.bag_analysis import read_topic
+    from vs_tools.bag_analysis import read_topic
 
     out.mkdir(parents=True, exist_ok=True)
     log = load_servo_log(bag, "/marco")
@@ -158,7 +158,7 @@ def marco_report(bag: Path, out: Path) -> Path:
 
 def nxc100_report(bag: Path, out: Path, goal_offset=(-0.07, 0.0, 0.0)) -> tuple[Path, list[tuple[str, str]]]:
     """Ball and tool paths, queue length over time, and the reach error of an NXC-100 tracking run."""
-    from vs_common.bag_analysis import read_topic, stamp_ns
+    from vs_tools.bag_analysis import read_topic, stamp_ns
 
     out.mkdir(parents=True, exist_ok=True)
     plt = _plt()
@@ -254,7 +254,7 @@ def path_deviation(positions: np.ndarray) -> float:
 
 def stereo_ibvs_report(bag: Path, out: Path, namespace: str = "/stereo_ibvs") -> tuple[Path, list[tuple[str, str]]]:
     """One stereo IBVS run: the seed-style figure and what was measured (joint limits: the arm driver's)."""
-    from vs_common.bag_analysis import load_stereo_servo_log, read_topic
+    from vs_tools.bag_analysis import load_stereo_servo_log, read_topic
 
     out.mkdir(parents=True, exist_ok=True)
     log = load_stereo_servo_log(bag, namespace)

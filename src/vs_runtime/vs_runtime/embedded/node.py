@@ -13,10 +13,10 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from vs_common import rosargs
-from vs_common.embedded.clock import Clock, ClockType, Duration, Time
-from vs_common.embedded.context import Context, default_context
-from vs_common.embedded.params import (
+from vs_runtime import rosargs
+from vs_runtime.embedded.clock import Clock, ClockType, Duration, Time
+from vs_runtime.embedded.context import Context, default_context
+from vs_runtime.embedded.params import (
     InvalidParameterTypeException,
     Parameter,
     ParameterAlreadyDeclaredException,
@@ -25,7 +25,7 @@ from vs_common.embedded.params import (
     SetParametersResult,
     checked,
 )
-from vs_common.embedded.qos import (
+from vs_runtime.embedded.qos import (
     DurabilityPolicy,
     HistoryPolicy,
     QoSProfile,
@@ -262,7 +262,7 @@ class Node:
         self._rosout_pub = None
         self._logger = RcutilsLogger(logger_name, self if enable_rosout else None, level)
         if enable_rosout:
-            from vs_common.interfaces import Log
+            from vs_runtime.interfaces import Log
 
             self._rosout_pub = Publisher(self, Log, "/rosout", qos_profile_rosout_default)
         self._clock_sub = None
@@ -380,7 +380,7 @@ class Node:
         return self._logger
 
     def _apply_use_sim_time(self, enabled: bool) -> None:
-        from vs_common.interfaces import Clock as ClockMsg
+        from vs_runtime.interfaces import Clock as ClockMsg
 
         if enabled and self._clock_sub is None:
             self._clock._set_ros_time_override(0)
@@ -398,7 +398,7 @@ class Node:
         pub = self._rosout_pub
         if pub is None:
             return
-        from vs_common.interfaces import Log
+        from vs_runtime.interfaces import Log
 
         sec, nsec = divmod(self.get_clock().now().nanoseconds if self._clock.ros_time_is_active else stamp_ns,
                            1_000_000_000)
@@ -413,7 +413,7 @@ class Node:
     # -- graph ---------------------------------------------------------------------------------
     def get_topic_names_and_types(self) -> list[tuple[str, list[str]]]:
         """Every topic some other participant publishes or subscribes to, with its ROS types."""
-        from vs_common.embedded.context import ros_type_of
+        from vs_runtime.embedded.context import ros_type_of
 
         found: dict[str, set] = {}
         for kind in ("pub", "sub"):
@@ -431,7 +431,7 @@ class Node:
         return self._endpoint_info("sub", topic_name)
 
     def _endpoint_info(self, kind: str, topic_name: str) -> list["TopicEndpointInfo"]:
-        from vs_common.embedded.context import ros_type_of
+        from vs_runtime.embedded.context import ros_type_of
 
         fqn = self.resolve_topic_name(topic_name)
         return [TopicEndpointInfo(ros_type_of(e.type_name), qos_from_cyclone(e.qos))
@@ -546,7 +546,7 @@ def qos_from_cyclone(qos) -> QoSProfile:
 
 def _check_msg_type(msg_type: type) -> None:
     if not hasattr(msg_type, "__ros_type__"):
-        raise TypeError(f"{msg_type!r} is not a message class from vs_common.interfaces")
+        raise TypeError(f"{msg_type!r} is not a message class from vs_runtime.interfaces")
 
 
 __all__ = ["Node", "Publisher", "Subscription", "Timer", "Time", "Duration", "Clock", "ClockType"]

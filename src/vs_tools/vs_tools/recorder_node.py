@@ -11,8 +11,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from vs_common.interfaces import get_message, typestore
-from vs_common.ros import DurabilityPolicy, Node, QoSProfile, ReliabilityPolicy, run_node
+from vs_runtime.interfaces import get_message, typestore
+from vs_runtime.ros import DurabilityPolicy, Node, QoSProfile, ReliabilityPolicy, run_node
 
 
 class Recorder(Node):

@@ -8,7 +8,7 @@ import numpy as np
 from rosbags.rosbag2 import Reader
 from scipy.optimize import linear_sum_assignment
 
-from vs_common.interfaces import typestore
+from vs_runtime.interfaces import typestore
 
 
 def read_topic(bag: str | Path, topic: str) -> list[tuple[int, object]]:

@@ -8,7 +8,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from vs_common.launcher import Launcher, NodeSpec, load_graph
+from vs_tools.launcher import Launcher, NodeSpec, load_graph
 
 GRAPHS = Path(__file__).resolve().parents[3] / "config" / "graphs"
 
@@ -16,7 +16,7 @@ GRAPHS = Path(__file__).resolve().parents[3] / "config" / "graphs"
 def recorder_spec(output: Path, topics: list[str] | None = None) -> NodeSpec:
     """A recorder of every topic, or of ``topics``."""
     params = {"output": str(output), "all": True} if topics is None else {"output": str(output), "topics": topics}
-    return NodeSpec("vs_common", "recorder", "recorder", "/", params=params, stop_first=True)
+    return NodeSpec("vs_tools", "recorder", "recorder", "/", params=params, stop_first=True)
 
 
 def run_recorded(graph: str, output: Path, duration: float, arguments: dict | None = None) -> tuple[int, Path]:
@@ -38,8 +38,8 @@ def graph_run(graph: str, bag: Path | None, log_path: Path, arguments: dict | No
     graph. Leaving the block stops the graph and waits for it; ``launcher.exit_code`` and
     ``launcher.log_text`` are set then.
     """
-    from vs_common.interfaces import Clock
-    from vs_common.ros import Node, QoSProfile, ReliabilityPolicy, init, try_shutdown
+    from vs_runtime.interfaces import Clock
+    from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, init, try_shutdown
 
     specs = load_graph(GRAPHS / graph, arguments)
     if bag is not None:
@@ -72,7 +72,7 @@ def graph_run(graph: str, bag: Path | None, log_path: Path, arguments: dict | No
 
 def wait_sim_time(node, t: float, timeout: float = 120.0, until=None) -> None:
     """Spin ``node`` until the graph's clock reaches ``t`` s (or ``until()`` holds); TimeoutError past ``timeout``."""
-    from vs_common.ros import spin_once
+    from vs_runtime.ros import spin_once
 
     end = time.monotonic() + timeout
     while node.sim_time < t and not (until and until()):
@@ -90,8 +90,8 @@ def held_within(errors: list[tuple[float, float]], now: float, window: float, li
 
 
 def demo_blobs(output: Path, duration: float) -> int:
-    from vs_common.bag import bag_summary
-    from vs_common.bag_analysis import compare_features, read_topic
+    from vs_tools.bag import bag_summary
+    from vs_tools.bag_analysis import compare_features, read_topic
 
     code, bag = run_recorded("blobs_sim.yaml", output, duration)
     if code != 0:
@@ -109,15 +109,15 @@ def demo_marco(output: Path, duration: float) -> int:
     """MARCO closed loop from a start offset from the goal, until it converges; recorded, then reported."""
     import numpy as np
 
-    from vs_common import report
-    from vs_common.bag_analysis import load_servo_log
-    from vs_common.interfaces import PolygonStamped
+    from vs_tools import report
+    from vs_tools.bag_analysis import load_servo_log
+    from vs_runtime.interfaces import PolygonStamped
 
     bag = output / f"marco_{time.strftime('%Y%m%d_%H%M%S')}"
     errors: list[tuple[float, float]] = []
     desired: list = []
     with graph_run("marco_sim.yaml", bag, output / "marco_launch.log", {"real_time_factor": "0.0"}) as (launcher, node):
-        from vs_common.ros import qos_profile_latched
+        from vs_runtime.ros import qos_profile_latched
 
         node.create_subscription(PolygonStamped, "/marco/desired_features",
                                  lambda m: desired.append(np.array([[p.x, p.y] for p in m.polygon.points])),
@@ -163,7 +163,7 @@ def _calibrate(kind: str, args: list[str], log_path: Path) -> int:
     import subprocess
 
     with open(log_path, "w") as log:
-        proc = subprocess.run([sys.executable, "-m", "vs_common.cli", "calibrate", kind, *args],
+        proc = subprocess.run([sys.executable, "-m", "vs_tools.cli", "calibrate", kind, *args],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         log.write(proc.stdout)
     print(proc.stdout[-2500:], flush=True)
@@ -190,7 +190,7 @@ def calibrate_nxc100(calibration: Path, log_dir: Path) -> int:
 
 def demo_nxc100(output: Path, duration: float) -> int:
     """NXC-100: calibrate in simulation, then track the moving ball with the calibrated transforms."""
-    from vs_common import report
+    from vs_tools import report
 
     calibration = output / "nxc100_calibration"
     code = calibrate_nxc100(calibration, output)
@@ -216,8 +216,8 @@ def demo_stereo_ibvs(output: Path, duration: float) -> int:
     """Stereo IBVS with each of the seed's three feature vectors from the same start, recorded and reported."""
     import numpy as np
 
-    from vs_common import report
-    from vs_common.interfaces import PolygonStamped
+    from vs_tools import report
+    from vs_runtime.interfaces import PolygonStamped
 
     results = []
     for feature in ("stereo_2d", "points_3d", "disparity"):
@@ -227,8 +227,8 @@ def demo_stereo_ibvs(output: Path, duration: float) -> int:
               f"(at most {duration:.0f} s of simulated time) ...", flush=True)
         with graph_run("stereo_ibvs_sim.yaml", bag, output / f"stereo_ibvs_{feature}.log",
                        {"real_time_factor": "0.0", "feature": feature}) as (launcher, node):
-            from vs_common.interfaces import Float64MultiArray
-            from vs_common.ros import qos_profile_latched
+            from vs_runtime.interfaces import Float64MultiArray
+            from vs_runtime.ros import qos_profile_latched
 
             desired: list[np.ndarray] = []
             node.create_subscription(Float64MultiArray, "/stereo_ibvs/desired_measurements",

@@ -1,6 +1,6 @@
 """ROS 2 message classes: the real ones under rclpy, generated ones on the embedded DDS runtime.
 
-Node code writes ``from vs_common.interfaces import Image, PolygonStamped`` and gets, under ROS 2,
+Node code writes ``from vs_runtime.interfaces import Image, PolygonStamped`` and gets, under ROS 2,
 ``sensor_msgs.msg.Image`` itself. Without ROS 2 the classes are built at import time from the
 Jazzy message definitions that the ``rosbags`` library maintains (never typed in by hand), as
 Cyclone DDS ``IdlStruct`` types named exactly as rmw_cyclonedds names them
@@ -15,7 +15,7 @@ import importlib
 from functools import lru_cache
 from typing import Any
 
-from vs_common.backend import use_rclpy
+from vs_runtime.backend import use_rclpy
 
 # Short name -> full ROS type name of every message the graph uses (module attributes).
 MESSAGES: dict[str, str] = {
@@ -109,7 +109,7 @@ def _dds_type(full_name: str) -> type:
     from cyclonedds.idl import make_idl_struct
     from cyclonedds.idl import types as t
 
-    from vs_common import _cyclone_bytes  # noqa: F401  (teaches Cyclone's type builder about bytes)
+    from vs_runtime import _cyclone_bytes  # noqa: F401  (teaches Cyclone's type builder about bytes)
 
     store = _typestore()
     if full_name not in store.fielddefs:
@@ -171,4 +171,4 @@ def __getattr__(name: str) -> type:
         cls = get_message(MESSAGES[name])
         globals()[name] = cls
         return cls
-    raise AttributeError(f"module 'vs_common.interfaces' has no message {name!r}")
+    raise AttributeError(f"module 'vs_runtime.interfaces' has no message {name!r}")

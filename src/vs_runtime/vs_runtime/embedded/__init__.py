@@ -1,17 +1,17 @@
 """The embedded runtime: rclpy's API on Eclipse Cyclone DDS, for machines without ROS 2."""
 from __future__ import annotations
 
-from vs_common.embedded.clock import Clock, ClockType, Duration, Time
-from vs_common.embedded.context import Context, default_context, install_signal_handlers
-from vs_common.embedded.executor import ExternalShutdownException, SingleThreadedExecutor
-from vs_common.embedded.node import Node
-from vs_common.embedded.params import (
+from vs_runtime.embedded.clock import Clock, ClockType, Duration, Time
+from vs_runtime.embedded.context import Context, default_context, install_signal_handlers
+from vs_runtime.embedded.executor import ExternalShutdownException, SingleThreadedExecutor
+from vs_runtime.embedded.node import Node
+from vs_runtime.embedded.params import (
     InvalidParameterTypeException,
     Parameter,
     ParameterNotDeclaredException,
     SetParametersResult,
 )
-from vs_common.embedded.qos import (
+from vs_runtime.embedded.qos import (
     DurabilityPolicy,
     HistoryPolicy,
     QoSProfile,

@@ -18,14 +18,14 @@ from vs_common.entry_points import node_module
 
 
 def _node(name: str):
-    from vs_common.ros import Node, init
+    from vs_runtime.ros import Node, init
 
     init(args=[])
     return Node(name, enable_rosout=False) if _embedded() else Node(name)
 
 
 def _embedded() -> bool:
-    from vs_common.backend import use_rclpy
+    from vs_runtime.backend import use_rclpy
 
     return not use_rclpy()
 
@@ -41,7 +41,7 @@ def cmd_run(ns) -> int:
 
 
 def cmd_launch(ns) -> int:
-    from vs_common.launcher import GraphError, Launcher, load_graph, parse_launch_arguments
+    from vs_tools.launcher import GraphError, Launcher, load_graph, parse_launch_arguments
 
     try:
         specs = load_graph(ns.graph, parse_launch_arguments(ns.arguments))
@@ -61,7 +61,7 @@ def cmd_launch(ns) -> int:
 
 
 def _spin_for(node, seconds: float) -> None:
-    from vs_common.ros import spin_once
+    from vs_runtime.ros import spin_once
 
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -82,8 +82,8 @@ def _discover(node, topic: str | None, wait: float) -> list[tuple[str, list[str]
 
 
 def cmd_topic(ns) -> int:
-    from vs_common.interfaces import get_message
-    from vs_common.ros import QoSProfile, ReliabilityPolicy, try_shutdown
+    from vs_runtime.interfaces import get_message
+    from vs_runtime.ros import QoSProfile, ReliabilityPolicy, try_shutdown
 
     node = _node("vs_topic")
     try:
@@ -105,7 +105,7 @@ def cmd_topic(ns) -> int:
             node.create_subscription(msg_type, ns.topic, on_msg, qos)
             limit = 1 if ns.once else ns.count
             end = None if ns.duration is None else time.monotonic() + ns.duration
-            from vs_common.ros import spin_once
+            from vs_runtime.ros import spin_once
             while (limit is None or len(got) < limit) and (end is None or time.monotonic() < end):
                 spin_once(node, timeout_sec=0.05)
             return 0
@@ -113,7 +113,7 @@ def cmd_topic(ns) -> int:
         node.create_subscription(msg_type, ns.topic, lambda m: stamps.append(time.monotonic()), qos)
         start = time.monotonic()
         next_report = start + 1.0
-        from vs_common.ros import spin_once
+        from vs_runtime.ros import spin_once
         while ns.duration is None or time.monotonic() - start < ns.duration:
             spin_once(node, timeout_sec=0.05)
             if time.monotonic() >= next_report:
@@ -157,7 +157,7 @@ def _to_yaml(data) -> str:
 
 
 def cmd_node(ns) -> int:
-    from vs_common.ros import try_shutdown
+    from vs_runtime.ros import try_shutdown
 
     node = _node("vs_node")
     try:
@@ -180,7 +180,7 @@ def _node_names(node, wait: float) -> list[str]:
 
 
 def cmd_record(ns) -> int:
-    from vs_common import recorder_node
+    from vs_tools import recorder_node
 
     args = ["recorder", "--ros-args", "-p", f"output:={ns.output}", "-p", f"all:={'true' if ns.all else 'false'}"]
     if ns.topics:
@@ -196,12 +196,12 @@ def cmd_record(ns) -> int:
 
 
 def cmd_bag(ns) -> int:
-    from vs_common.bag import bag_summary, play
+    from vs_tools.bag import bag_summary, play
 
     if ns.verb == "info":
         print(bag_summary(ns.bag))
         return 0
-    from vs_common.ros import try_shutdown
+    from vs_runtime.ros import try_shutdown
 
     node = _node("vs_bag_player")
     try:
@@ -216,13 +216,13 @@ def cmd_bag(ns) -> int:
 
 
 def cmd_demo(ns) -> int:
-    from vs_common import demo
+    from vs_tools import demo
 
     return demo.run(ns.name, ns.output, ns.duration)
 
 
 def cmd_report(ns) -> int:
-    from vs_common import report
+    from vs_tools import report
 
     return report.main(ns.bag, ns.output)
 

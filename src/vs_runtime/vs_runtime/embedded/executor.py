@@ -5,7 +5,7 @@ import time
 
 from cyclonedds.core import GuardCondition, WaitSet
 
-from vs_common.embedded.context import Context, default_context
+from vs_runtime.embedded.context import Context, default_context
 
 # Blocking waits are capped so that a signal (Ctrl-C) reaches Python promptly: a handler only runs
 # when the main thread is back in the interpreter. Data still wakes the wait set at once.

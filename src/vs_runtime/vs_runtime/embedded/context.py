@@ -14,7 +14,7 @@ import sys
 import threading
 from importlib import resources
 
-from vs_common.rosargs import RosArgs, parse_ros_args
+from vs_runtime.rosargs import RosArgs, parse_ros_args
 
 
 class NotInitializedError(RuntimeError):
@@ -43,7 +43,7 @@ def domain_id() -> int:
 
 def cyclone_config() -> str:
     """The Cyclone configuration string: our shipped file, the discovery range, the user's URI."""
-    base = resources.files("vs_common").joinpath("config/cyclonedds.xml").read_text()
+    base = resources.files("vs_runtime").joinpath("config/cyclonedds.xml").read_text()
     parts = [base]
     rng = discovery_range()
     peers = [p for p in os.environ.get("ROS_STATIC_PEERS", "").split(";") if p.strip()]
@@ -146,7 +146,7 @@ class Context:
         """
         if not self.ok() or self._participant is None:
             return
-        from vs_common.interfaces import get_message
+        from vs_runtime.interfaces import get_message
 
         info_type = get_message("rmw_dds_common/msg/ParticipantEntitiesInfo")
         node_type = get_message("rmw_dds_common/msg/NodeEntitiesInfo")
@@ -155,7 +155,7 @@ class Context:
             from cyclonedds.pub import DataWriter
             from cyclonedds.topic import Topic
 
-            from vs_common.embedded.qos import DurabilityPolicy, QoSProfile, to_cyclone
+            from vs_runtime.embedded.qos import DurabilityPolicy, QoSProfile, to_cyclone
 
             qos = to_cyclone(QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
             topic = Topic(self._participant, "ros_discovery_info", info_type, qos=qos)
@@ -232,8 +232,8 @@ class GraphCache:
             from cyclonedds.sub import DataReader
             from cyclonedds.topic import Topic
 
-            from vs_common.embedded.qos import DurabilityPolicy, QoSProfile, to_cyclone
-            from vs_common.interfaces import get_message
+            from vs_runtime.embedded.qos import DurabilityPolicy, QoSProfile, to_cyclone
+            from vs_runtime.interfaces import get_message
 
             info_type = get_message("rmw_dds_common/msg/ParticipantEntitiesInfo")
             topic = Topic(self._participant, "ros_discovery_info", info_type,

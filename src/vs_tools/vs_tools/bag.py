@@ -29,8 +29,8 @@ def bag_summary(path: str | Path) -> str:
 def play(node, path: str | Path, rate: float = 1.0, topics: list[str] | None = None,
          wait_for_subscribers: float = 2.0) -> int:
     """Republish a bag's messages on ``node`` with their recorded spacing (divided by ``rate``)."""
-    from vs_common.interfaces import get_message
-    from vs_common.ros import QoSProfile
+    from vs_runtime.interfaces import get_message
+    from vs_runtime.ros import QoSProfile
 
     if rate <= 0:
         raise ValueError(f"playback rate must be positive, got {rate}")

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from vs_common.backend import use_rclpy
+from vs_runtime.backend import use_rclpy
 
 if use_rclpy():
     from rclpy import init, ok, shutdown, spin, spin_once, try_shutdown
@@ -28,7 +28,7 @@ if use_rclpy():
 
     RUNTIME = "rclpy"
 else:
-    from vs_common.embedded import (
+    from vs_runtime.embedded import (
         Clock,
         ClockType,
         Duration,
