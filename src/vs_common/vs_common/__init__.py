@@ -1,1 +1,1 @@
-"""Runtime (rclpy or ROS-2-compatible Cyclone DDS), interfaces, image/numpy, SE(3) helpers, launcher, recorder, vs CLI."""
+"""Helpers shared by the nodes: image <-> numpy, SE(3), pinhole camera, diagnostics, parameters."""

@@ -1,0 +1,1 @@
+"""The vs command line, launcher, recorder, bags, reports and demos."""
