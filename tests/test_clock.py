@@ -1,4 +1,5 @@
-"""Time, Duration and Clock with rclpy's semantics, and a node's clock following /clock under use_sim_time."""
+"""Time, Duration and Clock of the embedded runtime, with rclpy's semantics, and its node's clock following /clock
+under use_sim_time."""
 from __future__ import annotations
 
 import time
@@ -7,8 +8,8 @@ import pytest
 
 from graph_helpers import fresh_domain
 from vs_runtime.embedded.clock import Clock, ClockType, Duration, Time
-from vs_runtime.interfaces import Duration as DurationMsg
-from vs_runtime.interfaces import Time as TimeMsg
+from vs_runtime.embedded.messages import Duration as DurationMsg
+from vs_runtime.embedded.messages import Time as TimeMsg
 
 NS = 1_000_000_000
 
@@ -131,9 +132,9 @@ def test_a_node_with_use_sim_time_follows_clock_messages(monkeypatch):
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from vs_runtime.embedded.context import Context
     from vs_runtime.embedded.executor import SingleThreadedExecutor
+    from vs_runtime.embedded.messages import Clock as ClockMsg
     from vs_runtime.embedded.node import Node
     from vs_runtime.embedded.params import Parameter
-    from vs_runtime.interfaces import Clock as ClockMsg
 
     ctx = Context()
     ctx.init(["prog"])

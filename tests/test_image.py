@@ -34,9 +34,9 @@ def test_round_trip_is_exact_and_the_message_is_tightly_packed(encoding):
 
 def test_data_is_row_major_little_endian_in_the_stated_channel_order():
     pixels = np.array([[[1, 2, 3], [4, 5, 6]]], dtype=np.uint8)
-    assert numpy_to_image(pixels, "bgr8").data == bytes([1, 2, 3, 4, 5, 6])  # no channel swapping
+    assert bytes(numpy_to_image(pixels, "bgr8").data) == bytes([1, 2, 3, 4, 5, 6])  # no channel swapping
     depth = np.array([[0x0102, 0xA0B0]], dtype=np.uint16)
-    assert numpy_to_image(depth, "mono16").data == bytes([0x02, 0x01, 0xB0, 0xA0])
+    assert bytes(numpy_to_image(depth, "mono16").data) == bytes([0x02, 0x01, 0xB0, 0xA0])
 
 
 def test_a_640x480_rgb8_frame_round_trips():

@@ -119,10 +119,15 @@ class Hand:
         return int(self.statuses[-1][2][key]) if self.statuses else 0
 
     def spin_until(self, predicate, timeout: float, what: str, invariant=None, every=None) -> float:
-        return spin_until(self.node, predicate, timeout, what, invariant, every, context=lambda: f"last move_status {self.last()}", period=0.005)
+        return spin_until(self.node, predicate, timeout, what, invariant, every, context=lambda: f"last move_status {self.last()}, counts {self.statuses[-1][2] if self.statuses else None}", period=0.005)
 
     def spin_for(self, seconds: float, what: str, invariant=None, every=None) -> None:
         spin_for(self.node, seconds, what, invariant, every, period=0.005)
+
+    def at(self, goal, what: str) -> None:
+        """joint_states put the end point within 1 mm of ``goal`` in 0.5 s: they and move_status are
+        separate topics, so the last joint state may arrive after the status that reports the arrival."""
+        self.spin_until(lambda: np.linalg.norm(ARM.fkine(self.joints)[:3, 3] - goal) < 1e-3, 0.5, what)
 
     def idle_after(self, moves_done: int, timeout: float, what: str) -> None:
         self.spin_until(lambda: self.last() == (0, "idle") and self.count("moves_done") >= moves_done
@@ -265,8 +270,7 @@ def test_a_single_goal_is_reached_in_one_move_of_the_expected_duration(cabinet):
     took = hand.spin_until(lambda: hand.count("moves_done") == done + 1, 3.0, "the move is done")
     assert np.all(np.abs(emulator.pulses() - hses.radians_to_pulses(q_goal, [PPR] * 6)) <= 1)
     assert len(emulator.moves) == moves + 1 and emulator.moves[-1][1]
-    hand.spin_until(lambda: np.linalg.norm(ARM.fkine(hand.joints)[:3, 3] - goal) < 1e-3, 0.5,
-                    "joint_states show the arm at the goal (fkine within 1 mm)")
+    hand.at(goal, "joint_states show the arm at the goal")
     # Arrival is seen within a few polls of the emulator finishing, never before it could.
     assert expected - 0.05 < took < expected + 0.4, (took, expected)
     LOG.info("single move: %.3f s nominal, done seen after %.3f s", expected, took)
@@ -463,7 +467,7 @@ def test_sim_backend_drives_a_fake_sim_one_move_at_a_time(domain):
         hand.goal(goal)
         hand.idle_after(1, 3.0, "the single goal is reached")
         assert len(sim.commands) == 1 and np.allclose(sim.commands[0], ARM.ikine(goal))
-        assert np.linalg.norm(ARM.fkine(hand.joints)[:3, 3] - goal) < 1e-3
+        hand.at(goal, "joint_states show the arm at the single goal")
         assert np.allclose(sim.speeds[0], SPEEDS)
 
         path = zigzag()
@@ -472,7 +476,7 @@ def test_sim_backend_drives_a_fake_sim_one_move_at_a_time(domain):
         hand.idle_after(2, 15.0, "the burst is worked off")
         assert sim.while_moving == 0  # never a command while the sim moved
         assert np.allclose(sim.commands[-1], ARM.ikine(path[-1])) and 2 < len(sim.commands) < len(path)
-        assert np.linalg.norm(ARM.fkine(hand.joints)[:3, 3] - path[-1]) < 1e-3
+        hand.at(path[-1], "joint_states show the arm at the burst's last goal")
 
         # e_stop: the sim is commanded to where the arm is, and nothing more until the release.
         far = [0.35, -0.30, 0.50]

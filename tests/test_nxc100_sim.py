@@ -314,7 +314,9 @@ def test_sim_node_publishes_stereo_pairs_and_moves_the_arm_on_command(start_node
         assert t_start == pytest.approx(left_home + DT)
         moving = [j for j in hand.joints if np.any(j[2] != 0)]
         assert all(v == pytest.approx(target / 0.4) for _, _, v in moving)  # all joints together, straight
-        assert np.all(hand.joints[-1][2] == 0)
+        # the state of the arriving step still carries that step's rate; the next one is at rest
+        hand.spin_until(lambda: np.all(hand.joints[-1][2] == 0), 1.0, "the arm is reported at rest")
+        assert np.allclose(hand.joints[-1][1], target, atol=1e-9)
         n = len(hand.tool)
         hand.spin_until(lambda: len(hand.tool) >= n + 2, 5.0, "ground truth of the tool after the move")
         assert hand.tool[-1] == pytest.approx(robot.fkine(target)[:3, 3], abs=1e-9)
@@ -344,7 +346,7 @@ def test_in_lockstep_the_sim_waits_for_the_answer_to_each_stereo_pair(start_node
 
     proc, watch = start_node(["run", "vs_sim", "sim", "--ros-args", "-r", "__ns:=/nxc100", "-p", "scene:=nxc100",
                               "-p", "renderer:=tiny", "-p", "real_time_factor:=0.0",
-                              "-p", "lockstep.topics:=[target/point:geometry_msgs/msg/PointStamped]",
+                              "-p", "lockstep.topics:=['target/point:geometry_msgs/msg/PointStamped']",
                               "-p", "lockstep.timeout:=30.0"],
                              ready="lockstep on ['target/point")
     hand = None

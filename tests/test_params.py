@@ -1,4 +1,5 @@
-"""Node parameters with rclpy's rules: declared before use, typed by the default, overridden from the command line."""
+"""Node parameters of the embedded runtime, with rclpy's rules: declared before use, typed by the default,
+overridden from the command line."""
 from __future__ import annotations
 
 import textwrap

@@ -1,4 +1,4 @@
-"""QoS profiles with rclpy's defaults, and the Cyclone DDS policies a ROS 2 peer needs to match them."""
+"""QoS profiles of the embedded runtime: rclpy's defaults, and the Cyclone DDS policies a ROS 2 peer matches."""
 from __future__ import annotations
 
 import dataclasses

@@ -1,8 +1,10 @@
-"""Wire compatibility with ROS 2: what our runtime puts on DDS is what a ROS 2 peer reads, and back.
+"""Wire compatibility with ROS 2: what the embedded runtime puts on DDS is what a ROS 2 peer reads, and back.
 
-The other side is not our runtime: a Cyclone DDS participant of its own takes the serialized samples
-undecoded, and the ``rosbags`` library (an independent CDR implementation of the Jazzy message
-definitions) decodes and encodes them.
+These test the embedded Cyclone DDS runtime (``vs_runtime.embedded``, with the message classes of
+``vs_runtime.embedded.messages``) whichever runtime ``vs_runtime.ros`` gives. The other side is not
+our runtime: a Cyclone DDS participant of its own takes the serialized samples undecoded, and the
+``rosbags`` library (an independent CDR implementation of the Jazzy message definitions) decodes and
+encodes them.
 """
 from __future__ import annotations
 
@@ -23,17 +25,17 @@ from cyclonedds.util import duration
 from graph_helpers import fresh_domain
 from rosbags.typesys.base import Nodetype
 
-from vs_runtime import ros
+from vs_runtime import embedded
 from vs_runtime.embedded.executor import SingleThreadedExecutor
-from vs_runtime.interfaces import (
+from vs_runtime.embedded.messages import (
     CameraInfo,
     Image,
     Point32,
     PolygonStamped,
     TwistStamped,
     get_message,
-    typestore,
 )
+from vs_runtime.interfaces import typestore
 
 ANY = SampleState.Any | ViewState.Any | InstanceState.Any
 CDR_LE_HEADER = b"\x00\x01\x00\x00"  # CDR little-endian (XCDR1), options 0
@@ -42,16 +44,16 @@ RNG = np.random.default_rng()
 
 @pytest.fixture
 def runtime(monkeypatch):
-    """Our runtime, initialised on a private loopback domain; yields the domain id."""
+    """The embedded runtime, initialised on a private loopback domain; yields the domain id."""
     domain = fresh_domain()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     sigterm = signal.getsignal(signal.SIGTERM)  # init() installs its own handler: give pytest's back after
-    ros.init(args=[])
+    embedded.init(args=[])
     try:
         yield domain
     finally:
-        ros.shutdown()
+        embedded.shutdown()
         signal.signal(signal.SIGTERM, sigterm)
 
 
@@ -190,7 +192,7 @@ def spin_until(executor: SingleThreadedExecutor, predicate, timeout: float = 5.0
 @pytest.mark.parametrize("type_name, topic, make", CASES)
 def test_what_we_publish_decodes_with_rosbags_field_for_field(runtime, type_name, topic, make):
     msg_type = get_message(type_name)
-    node = ros.Node("wire_pub")
+    node = embedded.Node("wire_pub")
     pub = node.create_publisher(msg_type, f"wire/{topic}", 10)
     raw_reader = RawReader(runtime, f"rt/wire/{topic}", msg_type)
     assert pub.get_subscription_count() == 1
@@ -211,7 +213,7 @@ def test_what_we_publish_decodes_with_rosbags_field_for_field(runtime, type_name
 @pytest.mark.parametrize("type_name, topic, make", CASES)
 def test_rosbags_bytes_published_raw_arrive_as_the_same_fields(runtime, type_name, topic, make):
     msg_type = get_message(type_name)
-    pub_node, sub_node = ros.Node("wire_pub"), ros.Node("wire_sub")
+    pub_node, sub_node = embedded.Node("wire_pub"), embedded.Node("wire_sub")
     received, received_raw = [], []
     sub_node.create_subscription(msg_type, f"wire/{topic}", received.append, 10)
     sub_node.create_subscription(msg_type, f"wire/{topic}", received_raw.append, 10, raw=True)
@@ -236,8 +238,8 @@ def test_rosbags_bytes_published_raw_arrive_as_the_same_fields(runtime, type_nam
 
 
 def test_dds_names_and_qos_are_ros_2s(runtime):
-    node = ros.Node("wire_pub", namespace="/marco")
-    image_pub = node.create_publisher(Image, "camera/image_raw", ros.qos_profile_sensor_data)
+    node = embedded.Node("wire_pub", namespace="/marco")
+    image_pub = node.create_publisher(Image, "camera/image_raw", embedded.qos_profile_sensor_data)
     twist_pub = node.create_publisher(TwistStamped, "/marco/camera_twist", 10)
     assert (image_pub._topic.name, image_pub._topic.typename) == \
         ("rt/marco/camera/image_raw", "sensor_msgs::msg::dds_::Image_")
@@ -264,7 +266,7 @@ def test_dds_names_and_qos_are_ros_2s(runtime):
 
 
 def test_garbage_and_wrong_types_are_refused_and_never_sent(runtime):
-    node = ros.Node("wire_pub")
+    node = embedded.Node("wire_pub")
     pub = node.create_publisher(Image, "wire/image", 10)
     raw_reader = RawReader(runtime, "rt/wire/image", Image)
     assert pub.get_subscription_count() == 1
@@ -307,8 +309,8 @@ def private_context(monkeypatch):
 
 
 def subscribed_node(ctx):
+    from vs_runtime.embedded.messages import String
     from vs_runtime.embedded.node import Node
-    from vs_runtime.interfaces import String
 
     node = Node("lifecycle", context=ctx, enable_rosout=False)
     node.create_subscription(String, "chatter", lambda msg: None, 10)

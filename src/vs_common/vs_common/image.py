@@ -1,6 +1,8 @@
 """sensor_msgs/Image <-> numpy, refusing messages whose size, step or encoding do not add up."""
 from __future__ import annotations
 
+import array
+
 import numpy as np
 
 # encoding -> (channels, dtype) as sensor_msgs/image_encodings.hpp defines them
@@ -30,7 +32,8 @@ def image_to_numpy(msg) -> np.ndarray:
         raise ImageFormatError(f"step {step} is shorter than a row of {width} {msg.encoding} pixels ({row} bytes)")
     if step % dtype.itemsize:
         raise ImageFormatError(f"step {step} is not a multiple of the {dtype.itemsize}-byte {msg.encoding} sample")
-    data = msg.data if isinstance(msg.data, (bytes, bytearray, memoryview)) else bytes(msg.data)
+    # bytes on the embedded runtime, array('B') under rclpy: both are buffers, viewed without a copy
+    data = msg.data if isinstance(msg.data, (bytes, bytearray, memoryview, array.array)) else bytes(msg.data)
     if len(data) != step * height:
         raise ImageFormatError(
             f"data holds {len(data)} bytes but step {step} x height {height} needs {step * height}")

@@ -103,7 +103,8 @@ class Nxc100Driver(Node):
         self.joints_pub = self.create_publisher(JointState, "joint_states", 10)
         self.status_pub = self.create_publisher(DiagnosticStatus, "move_status", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self.create_subscription(PointStamped, "goal", self.on_goal, 10)
+        # deep enough for a burst between two spins: the driver prunes the goals itself, DDS must not drop them first
+        self.create_subscription(PointStamped, "goal", self.on_goal, 100)
         self.create_subscription(Bool, "e_stop", self.on_e_stop, qos_profile_latched)
         self.create_timer(1.0 / self.p["control_rate"], self.tick)
         self.create_timer(1.0 / self.p["status_rate"], lambda: self.publish_status(force=True))

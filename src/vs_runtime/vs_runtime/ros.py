@@ -10,6 +10,9 @@ from typing import Callable
 from vs_runtime.backend import use_rclpy
 
 if use_rclpy():
+    from vs_runtime.transport import apply_profiles
+
+    apply_profiles()  # before rclpy creates a participant: Fast DDS reads its profile then
     from rclpy import init, ok, shutdown, spin, spin_once, try_shutdown
     from rclpy.clock import Clock, ClockType
     from rclpy.duration import Duration
@@ -59,13 +62,28 @@ qos_profile_latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """init, build the node, spin until Ctrl-C / SIGTERM / shutdown, clean up. Returns an exit code."""
+    """init, build the node, spin until Ctrl-C / SIGTERM / shutdown, clean up. Returns an exit code.
+
+    A signal only ends the spin loop: the context stays valid through ``destroy_node``, so a driver
+    still publishes its last stop. rclpy's own handlers would shut the context down at the signal
+    (and that stop would fail), so they are not installed; the loop wakes every 0.1 s to look.
+    """
     import faulthandler
     import signal
     import sys
+    import threading
 
     faulthandler.enable()  # a crash in native code (DDS, pybullet) still says where it happened
-    init(args=args)
+    if RUNTIME == "rclpy":
+        from rclpy.signals import SignalHandlerOptions
+
+        init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    else:
+        init(args=args)
+    stop = threading.Event()
+    # set explicitly: a process started in the background by a script inherits SIGINT ignored
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     node = None
     try:
         try:
@@ -74,7 +92,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             # a configuration error: say what it is, without a traceback, and fail
             print(f"[FATAL] [{getattr(factory, '__name__', 'node')}]: cannot start: {exc}", file=sys.stderr, flush=True)
             return 1
-        spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while ok() and not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -24,7 +24,7 @@ class Duration:
         return self._ns
 
     def to_msg(self):
-        from vs_runtime.interfaces import Duration as DurationMsg
+        from vs_runtime.embedded.messages import Duration as DurationMsg
 
         sec, nsec = divmod(self._ns, _NS)
         return DurationMsg(sec=sec, nanosec=nsec)
@@ -71,7 +71,7 @@ class Time:
         return divmod(self._ns, _NS)
 
     def to_msg(self):
-        from vs_runtime.interfaces import Time as TimeMsg
+        from vs_runtime.embedded.messages import Time as TimeMsg
 
         sec, nsec = divmod(self._ns, _NS)
         return TimeMsg(sec=sec, nanosec=nsec)

@@ -146,7 +146,7 @@ class Context:
         """
         if not self.ok() or self._participant is None:
             return
-        from vs_runtime.interfaces import get_message
+        from vs_runtime.embedded.messages import get_message
 
         info_type = get_message("rmw_dds_common/msg/ParticipantEntitiesInfo")
         node_type = get_message("rmw_dds_common/msg/NodeEntitiesInfo")
@@ -232,8 +232,8 @@ class GraphCache:
             from cyclonedds.sub import DataReader
             from cyclonedds.topic import Topic
 
+            from vs_runtime.embedded.messages import get_message
             from vs_runtime.embedded.qos import DurabilityPolicy, QoSProfile, to_cyclone
-            from vs_runtime.interfaces import get_message
 
             info_type = get_message("rmw_dds_common/msg/ParticipantEntitiesInfo")
             topic = Topic(self._participant, "ros_discovery_info", info_type,

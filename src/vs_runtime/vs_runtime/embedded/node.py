@@ -262,7 +262,7 @@ class Node:
         self._rosout_pub = None
         self._logger = RcutilsLogger(logger_name, self if enable_rosout else None, level)
         if enable_rosout:
-            from vs_runtime.interfaces import Log
+            from vs_runtime.embedded.messages import Log
 
             self._rosout_pub = Publisher(self, Log, "/rosout", qos_profile_rosout_default)
         self._clock_sub = None
@@ -380,7 +380,7 @@ class Node:
         return self._logger
 
     def _apply_use_sim_time(self, enabled: bool) -> None:
-        from vs_runtime.interfaces import Clock as ClockMsg
+        from vs_runtime.embedded.messages import Clock as ClockMsg
 
         if enabled and self._clock_sub is None:
             self._clock._set_ros_time_override(0)
@@ -398,7 +398,7 @@ class Node:
         pub = self._rosout_pub
         if pub is None:
             return
-        from vs_runtime.interfaces import Log
+        from vs_runtime.embedded.messages import Log
 
         sec, nsec = divmod(self.get_clock().now().nanoseconds if self._clock.ros_time_is_active else stamp_ns,
                            1_000_000_000)
@@ -546,7 +546,8 @@ def qos_from_cyclone(qos) -> QoSProfile:
 
 def _check_msg_type(msg_type: type) -> None:
     if not hasattr(msg_type, "__ros_type__"):
-        raise TypeError(f"{msg_type!r} is not a message class from vs_runtime.interfaces")
+        raise TypeError(f"{msg_type!r} is not a message class of the embedded runtime: "
+                        "take it from vs_runtime.embedded.messages")
 
 
 __all__ = ["Node", "Publisher", "Subscription", "Timer", "Time", "Duration", "Clock", "ClockType"]
