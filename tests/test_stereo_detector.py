@@ -108,7 +108,7 @@ class Webcams:
             pub.publish(numpy_to_image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), "rgb8", header))
 
     def spin_until(self, predicate, timeout: float, what: str) -> None:
-        spin_until(self.node, predicate, timeout, what)
+        spin_until(self.node, predicate, timeout, what, context=lambda: f"detector counts {self.counts()}")
 
     def counts(self) -> dict[str, int]:
         """The detector's latest counters (diagnostics); empty before the first report."""

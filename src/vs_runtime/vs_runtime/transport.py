@@ -9,7 +9,8 @@ from __future__ import annotations
 import os
 from importlib import resources
 
-FASTDDS_VARS = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+# Fast DDS 2.x (Jazzy's 2.14) reads the first, 3.x the second: both are set, so either finds our file
+FASTDDS_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
 def profile_path(name: str) -> str:
@@ -24,7 +25,7 @@ def apply_profiles(environ: os._Environ | dict = os.environ) -> dict[str, str]:
     """
     applied = {}
     if not any(environ.get(var) for var in FASTDDS_VARS):
-        applied["FASTDDS_DEFAULT_PROFILES_FILE"] = profile_path("fastdds.xml")
+        applied.update(dict.fromkeys(FASTDDS_VARS, profile_path("fastdds.xml")))
     if environ.get("RMW_IMPLEMENTATION") == "rmw_cyclonedds_cpp" and not environ.get("CYCLONEDDS_URI"):
         applied["CYCLONEDDS_URI"] = "file://" + profile_path("cyclonedds.xml")
     environ.update(applied)

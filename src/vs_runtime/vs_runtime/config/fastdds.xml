@@ -2,7 +2,7 @@
 <!--
   Fast DDS (rmw_fastrtps_cpp, ROS 2 Jazzy's default) settings for camera images, applied by
   vs_runtime to every rclpy process of the project unless the user names a profile of their own
-  (FASTDDS_DEFAULT_PROFILES_FILE or FASTRTPS_DEFAULT_PROFILES_FILE). Why each one (measured, bench/README.md):
+  (FASTRTPS_DEFAULT_PROFILES_FILE or FASTDDS_DEFAULT_PROFILES_FILE). Why each one (measured, bench/README.md):
   - shared memory: the default 0.5 MiB segment is smaller than one 640x480 rgb8 frame (~900 KiB), so
     images between processes of one host fell back to fragmented UDP. 16 MiB holds a few stereo pairs.
   - UDP (between hosts, and between Fast DDS and Cyclone DDS processes, which share no memory): a
