@@ -8,6 +8,8 @@
   <license>Apache-2.0</license>
 
   <exec_depend>vs_runtime</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>vs_common</exec_depend>
   <exec_depend>vs_perception</exec_depend>
   <exec_depend>vs_control</exec_depend>

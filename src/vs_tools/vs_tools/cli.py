@@ -4,6 +4,7 @@
     vs topic list [-t] | echo T [--once] [-n N] | hz T [--duration S]
     vs node list                             vs record -o DIR (-a | TOPIC ...) [--duration S]
     vs bag info DIR | play DIR [--rate R]    vs demo [NAME]   vs report BAG -o DIR   vs bench
+    vs param list [NODE] | get NODE NAME | set NODE NAME VALUE | dump NODE   (rclpy nodes)
     vs calibrate stereo|camera-to-base [...]
 """
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import os
 import sys
 import time
 
@@ -179,6 +181,104 @@ def _node_names(node, wait: float) -> list[str]:
     return sorted(names - {me})
 
 
+def cmd_param(ns) -> int:
+    from vs_runtime.transport import apply_profiles
+
+    # the transport profile of the project's other rclpy processes, set before rclpy starts as vs_runtime.ros does
+    apply_profiles()
+    try:
+        from vs_tools import param
+    except ImportError as exc:
+        # parameter services are rclpy's: the embedded runtime has none to offer this tool
+        print(f"vs param: needs rclpy (ROS 2 Jazzy), which does not import here ({exc})", file=sys.stderr)
+        return 2
+    import rclpy
+
+    rclpy.init(args=[])
+    # hidden (leading _) and unique, as ros2cli's own nodes: two of us at once must not clash
+    node = rclpy.create_node(f"_vs_param_{os.getpid()}", start_parameter_services=False)
+    try:
+        if ns.verb == "list" and ns.node_name is None:
+            return _param_list_all(param, node, ns)
+        return PARAM_VERBS[ns.verb](param, node, param.absolute_node_name(ns.node_name), ns)
+    except param.ParamError as exc:
+        print(f"vs param {ns.verb}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _deadline(seconds: float):
+    """Time left of one budget shared by a verb's waits, so ``--timeout`` bounds the whole command."""
+    end = time.monotonic() + seconds
+    return lambda: max(0.1, end - time.monotonic())
+
+
+def _parameter_lines(param, node, name: str, ns, left) -> list[str]:
+    names = param.list_parameters(node, name, ns.param_prefixes, left())
+    if not ns.param_type:
+        return [f"  {n}" for n in names]
+    types = param.parameter_types(node, name, names, left())
+    return [f"  {n} (type: {types.get(n, 'unknown')})" for n in names]
+
+
+def _param_list(param, node, name: str, ns) -> int:
+    left = _deadline(ns.timeout)
+    param.wait_for_node(node, name, left())
+    for line in _parameter_lines(param, node, name, ns, left):
+        print(line)
+    return 0
+
+
+def _param_list_all(param, node, ns) -> int:
+    time.sleep(min(ns.spin_time, ns.timeout))  # discovery: nodes and services announce themselves meanwhile
+    for name in param.node_names(node):
+        # as ros2: only the nodes whose service is seen now are asked, so a graph of embedded-runtime
+        # nodes costs no wait each; those are named on stderr with the reason
+        if not node.count_services(f"{name}/list_parameters"):
+            print(f"vs param list: {param.no_parameter_services_reason(node, name)}", file=sys.stderr)
+            continue
+        try:
+            lines = _parameter_lines(param, node, name, ns, _deadline(ns.timeout))
+        except param.ParamError as exc:
+            print(f"vs param list: {exc}", file=sys.stderr)
+            continue
+        print("\n".join([f"{name}:", *lines]))
+    return 0
+
+
+def _param_get(param, node, name: str, ns) -> int:
+    left = _deadline(ns.timeout)
+    param.wait_for_node(node, name, left())
+    values = param.get_parameters(node, name, [ns.parameter_name], left())
+    if not values:
+        print("Parameter not set", file=sys.stderr)
+        return 1
+    print(param.value_line(values[0], ns.hide_type))
+    return 0
+
+
+def _param_set(param, node, name: str, ns) -> int:
+    left = _deadline(ns.timeout)
+    param.wait_for_node(node, name, left())
+    result = param.set_parameter(node, name, ns.parameter_name, ns.value, left())
+    print(param.set_result_line(result), file=sys.stdout if result.successful else sys.stderr)
+    return 0 if result.successful else 1
+
+
+def _param_dump(param, node, name: str, ns) -> int:
+    left = _deadline(ns.timeout)
+    param.wait_for_node(node, name, left())
+    print(param.dump_parameters(node, name, left()))
+    return 0
+
+
+PARAM_VERBS = {"list": _param_list, "get": _param_get, "set": _param_set, "dump": _param_dump}
+
+
 def cmd_record(ns) -> int:
     from vs_tools import recorder_node
 
@@ -292,6 +392,28 @@ def build_parser() -> argparse.ArgumentParser:
     nl = nsub.add_parser("list")
     nl.add_argument("--spin-time", type=float, default=1.5)
     n.set_defaults(func=cmd_node)
+
+    pa = sub.add_parser("param", help="list, get, set or dump the parameters of rclpy nodes (like ros2 param)")
+    psub = pa.add_subparsers(dest="verb", required=True)
+    pl = psub.add_parser("list")
+    pl.add_argument("node_name", nargs="?", help="a node; all nodes when not given")
+    pl.add_argument("--param-prefixes", nargs="+", default=[], help="only parameters with these prefixes")
+    pl.add_argument("--param-type", action="store_true", help="print each parameter's type")
+    pl.add_argument("--spin-time", type=float, default=1.5, help="how long to discover nodes when none is given")
+    pg = psub.add_parser("get")
+    pg.add_argument("node_name")
+    pg.add_argument("parameter_name")
+    pg.add_argument("--hide-type", action="store_true", help="print the value only")
+    ps = psub.add_parser("set")
+    ps.add_argument("node_name")
+    ps.add_argument("parameter_name")
+    ps.add_argument("value", help="read as YAML: true, 3, 0.5, [1, 2], text")
+    pd = psub.add_parser("dump")
+    pd.add_argument("node_name")
+    for q in (pl, pg, ps, pd):
+        q.add_argument("--timeout", type=float, default=5.0,
+                       help="seconds to wait for the node, its parameter services and their answers")
+    pa.set_defaults(func=cmd_param)
 
     rec = sub.add_parser("record", help="record topics to a rosbag2 directory (MCAP)")
     rec.add_argument("-o", "--output", required=True)

@@ -30,18 +30,22 @@ def run_recorded(graph: str, output: Path, duration: float, arguments: dict | No
 
 @contextmanager
 def graph_run(graph: str, bag: Path | None, log_path: Path, arguments: dict | None = None,
-              max_duration: float = 600.0, topics: list[str] | None = None):
+              max_duration: float = 600.0, topics: list[str] | None = None,
+              node_env: dict[str, dict[str, str]] | None = None):
     """Run ``graph`` with a recorder (on sim time; none if ``bag`` is None; of ``topics`` only if given)
     in a background thread, with a node of our own beside it.
 
     Yields (launcher, node): ``node`` follows /clock in ``node.sim_time`` and can publish into the
     graph. Leaving the block stops the graph and waits for it; ``launcher.exit_code`` and
-    ``launcher.log_text`` are set then.
+    ``launcher.log_text`` are set then. ``node_env`` adds to the environment of the nodes it names
+    (``{"sim": {"VS_RUNTIME": "dds"}}`` runs the simulator on the embedded runtime).
     """
     from vs_runtime.interfaces import Clock
     from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, init, try_shutdown
 
     specs = load_graph(GRAPHS / graph, arguments)
+    for spec in specs:
+        spec.env.update((node_env or {}).get(spec.name, {}))
     if bag is not None:
         specs.append(recorder_spec(bag, topics))
         specs[-1].params["use_sim_time"] = True

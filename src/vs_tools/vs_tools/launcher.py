@@ -55,6 +55,9 @@ class NodeSpec:
     # stopped, and waited for, before the others: a recorder closes its bag while every publisher is
     # still there (cyclonedds-python has crashed in take() as writers went, losing the bag's metadata)
     stop_first: bool = False
+    # added to the node's environment (ROS 2 launch's ``env``): VS_RUNTIME=dds runs one node on the
+    # embedded runtime in a graph of rclpy nodes, as a machine without ROS 2 would
+    env: dict[str, str] = field(default_factory=dict)
 
     def ros_args(self, inline_params_file: str | None) -> list[str]:
         args = ["--ros-args", "-r", f"__node:={self.name}", "-r", f"__ns:={self.namespace}"]
@@ -225,7 +228,8 @@ class Launcher:
                 Path(inline).write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.params}}))
             label = f"{spec.namespace.rstrip('/')}/{spec.name}".lstrip("/")
             proc = subprocess.Popen(node_command(spec, inline), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL, start_new_session=True)
+                                    stdin=subprocess.DEVNULL, start_new_session=True,
+                                    env={**os.environ, **spec.env} if spec.env else None)
             self.procs[label] = proc
             self._say(f"started {label} ({spec.package} {spec.executable}), pid {proc.pid}")
         self._sel = selectors.DefaultSelector()
