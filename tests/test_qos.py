@@ -114,3 +114,28 @@ def test_a_discovered_endpoints_qos_reads_back_as_the_profile(profile):
         (profile.reliability, profile.durability, profile.history)
     if profile.history == HistoryPolicy.KEEP_LAST:
         assert back.depth == profile.depth
+
+
+@pytest.mark.parametrize("call, option", [
+    ("create_publisher", {"event_callbacks": object()}),
+    ("create_subscription", {"qos_overriding_options": object()}),
+    ("create_timer", {"autostart": False}),
+])
+def test_rclpy_options_the_embedded_runtime_lacks_are_refused_by_name(call, option, monkeypatch):
+    from graph_helpers import fresh_domain
+    from vs_runtime import embedded
+    from vs_runtime.embedded.messages import Bool
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = embedded.Context()
+    ctx.init(["prog"])
+    try:
+        node = embedded.Node("refuser", context=ctx, enable_rosout=False)
+        args = {"create_publisher": (Bool, "x", 10), "create_subscription": (Bool, "x", lambda m: None, 10),
+                "create_timer": (0.1, lambda: None)}[call]
+        with pytest.raises(NotImplementedError, match=f"{next(iter(option))} not implemented by the embedded runtime"):
+            getattr(node, call)(*args, **option)
+        getattr(node, call)(*args)  # without the option it works
+    finally:
+        ctx.shutdown()

@@ -301,7 +301,11 @@ class Node:
         return topic
 
     # -- endpoints ---------------------------------------------------------------------------
-    def create_publisher(self, msg_type: type, topic: str, qos_profile: QoSProfile | int, **_kw) -> Publisher:
+    def create_publisher(self, msg_type: type, topic: str, qos_profile: QoSProfile | int, *,
+                         callback_group=None, event_callbacks=None, qos_overriding_options=None) -> Publisher:
+        # callback groups mean nothing to one thread of callbacks (as in rclpy's single-threaded executor)
+        _refuse_unimplemented("create_publisher", event_callbacks=event_callbacks,
+                              qos_overriding_options=qos_overriding_options)
         _check_msg_type(msg_type)
         pub = Publisher(self, msg_type, self.resolve_topic_name(topic), as_profile(qos_profile))
         with self._lock:
@@ -310,7 +314,10 @@ class Node:
         return pub
 
     def create_subscription(self, msg_type: type, topic: str, callback: Callable, qos_profile: QoSProfile | int,
-                            *, raw: bool = False, **_kw) -> Subscription:
+                            *, callback_group=None, event_callbacks=None, qos_overriding_options=None,
+                            raw: bool = False) -> Subscription:
+        _refuse_unimplemented("create_subscription", event_callbacks=event_callbacks,
+                              qos_overriding_options=qos_overriding_options)
         _check_msg_type(msg_type)
         sub = Subscription(self, msg_type, self.resolve_topic_name(topic), callback, as_profile(qos_profile), raw)
         with self._lock:
@@ -321,7 +328,8 @@ class Node:
         return sub
 
     def create_timer(self, timer_period_sec: float, callback: Callable, callback_group=None,
-                     clock: Clock | None = None, **_kw) -> Timer:
+                     clock: Clock | None = None, autostart: bool = True) -> Timer:
+        _refuse_unimplemented("create_timer", autostart=None if autostart else autostart)
         timer = Timer(timer_period_sec, callback, clock or self._clock)
         with self._lock:
             self.timers.append(timer)
@@ -542,6 +550,14 @@ def qos_from_cyclone(qos) -> QoSProfile:
             else:
                 fields["depth"] = max(1, int(getattr(policy, "depth", 1)))
     return QoSProfile(**fields)
+
+
+def _refuse_unimplemented(what: str, **options) -> None:
+    """rclpy options this runtime does not implement are refused by name, never silently ignored."""
+    given = sorted(name for name, value in options.items() if value is not None)
+    if given:
+        raise NotImplementedError(f"{what}: {', '.join(given)} not implemented by the embedded runtime "
+                                  "(VS_RUNTIME=dds); run this node on rclpy for it")
 
 
 def _check_msg_type(msg_type: type) -> None:
