@@ -62,7 +62,10 @@ def two_hosts():
         subprocess.run(["ip", "netns", "del", b], capture_output=True)
 
 
-def test_features_flow_between_two_hosts_and_nowhere_else(two_hosts):
+@pytest.mark.parametrize("runtime_a, runtime_b", [("dds", "rclpy"), ("rclpy", "dds")],
+                         ids=["sim_embedded-detector_rclpy", "sim_rclpy-detector_embedded"])
+def test_features_flow_between_two_hosts_and_nowhere_else(two_hosts, runtime_a, runtime_b):
+    """A ROS 2 host and a host without ROS 2: the sim on one runtime, the detector (and the echo) on the other."""
     a, b, ifa = two_hosts
     env = dict(os.environ, ROS_DOMAIN_ID=str(fresh_domain()), PYTHONUNBUFFERED="1")
     env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)  # the default: SUBNET
@@ -70,9 +73,11 @@ def test_features_flow_between_two_hosts_and_nowhere_else(two_hosts):
     params = str(ROOT / "config" / "blobs_sim.yaml")
     py = sys.executable
 
+    runtime = {a: runtime_a, b: runtime_b}
+
     def in_ns(ns: str, *cmd: str) -> subprocess.Popen:
         return subprocess.Popen(["ip", "netns", "exec", ns, *cmd], stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, env=env)
+                                stderr=subprocess.STDOUT, env=dict(env, VS_RUNTIME=runtime[ns]))
 
     sniff = in_ns(a, py, str(ROOT / "tests" / "netns_sniff.py"), ifa, "20")
     sniff_out = OutputWatcher(sniff)
@@ -85,7 +90,7 @@ def test_features_flow_between_two_hosts_and_nowhere_else(two_hosts):
     ]
     echo = subprocess.run(["ip", "netns", "exec", b, py, "-m", "vs_tools.cli", "topic", "echo",
                            "/marco/features", "-n", "5", "--spin-time", "15", "--duration", "15"],
-                          capture_output=True, text=True, env=env, timeout=60)
+                          capture_output=True, text=True, env=dict(env, VS_RUNTIME=runtime_b), timeout=60)
     for p in procs:
         p.send_signal(subprocess.signal.SIGINT)
     for p in procs:
