@@ -20,7 +20,10 @@ back from the recording: find_blobs + BlobTracker.update (the detector) and set_
 MarcoKinematics.jacobian + ImageBasedTask.joint_velocity + scale_to_limits (the composite law),
 with the pan/tilt of the recorded joint_states. Target: end-to-end median under 15 ms.
 
-    python bench/bench_marco_latency.py [--seconds 30] [--keep DIR]
+Both runtimes in one run, one after the other (each in a process of its own, the graph and our node
+on that runtime): rclpy, then the embedded runtime (VS_RUNTIME=dds), and the ratio of their medians.
+
+    python bench/bench_marco_latency.py [--seconds 30] [--runtime both|rclpy|dds] [--keep DIR]
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ import bisect
 import os
 import random
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -145,9 +149,15 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=30.0, help="simulated seconds of the run")
     parser.add_argument("--keep", type=Path, help="keep the recording and the launch log in this directory")
+    parser.add_argument("--runtime", choices=("both", "rclpy", "dds"), default="both")
     args = parser.parse_args(argv)
     if not args.seconds > WARMUP_S + 1:
         parser.error(f"--seconds must exceed {WARMUP_S + 1:g}")
+    if args.runtime == "both":
+        both_runtimes(args)
+        return
+    if os.environ.get("VS_RUNTIME") != args.runtime:
+        parser.error(f"--runtime {args.runtime} needs VS_RUNTIME={args.runtime} (the runtime is chosen at import)")
 
     workdir = Path(tempfile.mkdtemp(prefix="bench_marco_latency_")) if args.keep is None else args.keep
     workdir.mkdir(parents=True, exist_ok=True)
@@ -189,6 +199,29 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  end-to-end / compute (medians)  {median / compute_median:.2f}")
     print(f"  end-to-end median {median:.2f} ms, target < {TARGET_MEDIAN_MS:g} ms: "
           f"{'met' if median < TARGET_MEDIAN_MS else 'MISSED'}")
+    print(f"RESULT runtime={args.runtime} median_ms={median:.3f} compute_ms={compute_median:.3f} rtf={rtf:.3f}")
+
+
+def both_runtimes(args) -> None:
+    """This bench once per runtime, each in its own process (a process has one runtime), then the ratio."""
+    results = {}
+    for runtime in ("rclpy", "dds"):
+        cmd = [sys.executable, __file__, "--seconds", str(args.seconds), "--runtime", runtime]
+        if args.keep is not None:
+            cmd += ["--keep", str(args.keep / runtime)]
+        print(f"==== {runtime} ====", flush=True)
+        out = subprocess.run(cmd, env=dict(os.environ, VS_RUNTIME=runtime), capture_output=True, text=True)
+        print(out.stdout, end="")
+        if out.returncode != 0:
+            print(out.stderr[-4000:], file=sys.stderr)
+            raise RuntimeError(f"the {runtime} run failed")
+        line = next(line for line in out.stdout.splitlines() if line.startswith("RESULT "))
+        results[runtime] = {k: float(v) for k, v in (item.split("=") for item in line.split()[2:])}
+    r, d = results["rclpy"], results["dds"]
+    print("==== both ====")
+    print(f"image -> cmd_vel median: rclpy {r['median_ms']:.2f} ms, embedded {d['median_ms']:.2f} ms, "
+          f"rclpy / embedded {r['median_ms'] / d['median_ms']:.2f} (goal 1.2)")
+    print(f"real-time factor: rclpy {r['rtf']:.2f}, embedded {d['rtf']:.2f}")
 
 
 if __name__ == "__main__":

@@ -196,3 +196,35 @@ def test_parameters_given_as_one_string_are_refused(params):
     path = graph(params, "parameters: ../common.yaml\nnodes: [{package: vs_sim, executable: sim}]\n")
     problem = refused(path)
     assert "list" in problem.replace(str(params), "") and "not found" not in problem
+
+
+@pytest.mark.graph
+def test_a_nodes_own_parameters_in_the_graph_win_over_its_parameter_files_on_the_running_node(tmp_path):
+    """What the node really holds (asked over its parameter service), not what the command line says."""
+    import subprocess
+    import time
+
+    from graph_helpers import OutputWatcher, private_env, vs_command
+
+    (tmp_path / "common.yaml").write_text("/**:\n  ros__parameters:\n    blobs.min_area: 11.0\n"
+                                          "/**/blob_detector:\n  ros__parameters:\n    blobs.threshold: 100\n")
+    graph = tmp_path / "graph.yaml"
+    graph.write_text("namespace: /over\nparameters: [common.yaml]\nnodes:\n"
+                     "  - {package: vs_perception, executable: blob_detector, name: blob_detector,\n"
+                     "     parameters: [{blobs.threshold: 77}]}\n")
+    env = private_env()
+    proc = subprocess.Popen(vs_command("launch", str(graph)), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    watch = OutputWatcher(proc)
+    try:
+        values = {}
+        deadline = time.monotonic() + 60
+        while set(values) != {"blobs.threshold", "blobs.min_area"} and time.monotonic() < deadline:
+            for name in ("blobs.threshold", "blobs.min_area"):
+                out = subprocess.run(vs_command("param", "get", "/over/blob_detector", name, "--hide-type"),
+                                     capture_output=True, text=True, env=env, timeout=60)
+                if out.returncode == 0:
+                    values[name] = out.stdout.strip()
+        assert values == {"blobs.threshold": "77", "blobs.min_area": "11.0"}, watch.text()
+    finally:
+        proc.terminate()
+        proc.wait(20)

@@ -225,7 +225,10 @@ class Launcher:
             inline = None
             if spec.params:
                 inline = os.path.join(self._tmp.name, f"{spec.name}.yaml")
-                Path(inline).write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.params}}))
+                # under the node's own name, not /**: rcl applies a file's entries by the order in which their
+                # node patterns first appeared, so a later /** loses to an earlier /**/sim; a name new here wins
+                fqn = f"{spec.namespace.rstrip('/')}/{spec.name}"
+                Path(inline).write_text(yaml.safe_dump({fqn: {"ros__parameters": spec.params}}))
             label = f"{spec.namespace.rstrip('/')}/{spec.name}".lstrip("/")
             proc = subprocess.Popen(node_command(spec, inline), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True,
