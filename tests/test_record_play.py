@@ -41,7 +41,9 @@ def test_record_then_play_gives_the_same_messages_and_timing(tmp_path, monkeypat
     watch = OutputWatcher(rec)
     try:
         assert watch.wait_for(lambda l: "recording" in l, 30), watch.text()
-        play = subprocess.run(vs_command("bag", "play", str(first)), capture_output=True, text=True, env=env,
+        # the recorder subscribes to every topic: the play starts as soon as discovery has matched them all
+        play = subprocess.run(vs_command("bag", "play", str(first), "--wait-for-subscribers", "30"),
+                              capture_output=True, text=True, env=env,
                               timeout=120)
         assert play.returncode == 0, play.stdout + play.stderr
         # the recorder has every message once it has logged the last one; give it the play's tail

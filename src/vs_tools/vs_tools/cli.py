@@ -305,7 +305,8 @@ def cmd_bag(ns) -> int:
 
     node = _node("vs_bag_player")
     try:
-        sent = play(node, ns.bag, rate=ns.rate, topics=ns.topics or None)
+        sent = play(node, ns.bag, rate=ns.rate, topics=ns.topics or None,
+                    wait_for_subscribers=ns.wait_for_subscribers)
         print(f"played {sent} messages from {ns.bag}")
         return 0
     except KeyboardInterrupt:
@@ -431,6 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("bag")
     bp.add_argument("-r", "--rate", type=float, default=1.0)
     bp.add_argument("--topics", nargs="*")
+    bp.add_argument("--wait-for-subscribers", type=float, default=2.0, metavar="S",
+                    help="wait up to S s for every topic to have a subscriber before the first message")
     b.set_defaults(func=cmd_bag)
 
     d = sub.add_parser("demo", help="run a simulated servoing demo, record it and print the result")
