@@ -55,6 +55,38 @@ def test_guard_takes_fresh_finite_commands_and_refuses_stale_or_not_finite_ones(
     assert log.lines[-1] == ("error", "refused command: names wrong")
 
 
+class Stamp:
+    """builtin_interfaces/Time-like, with any values a sender might put in it."""
+
+    def __init__(self, sec: int, nanosec: int) -> None:
+        self.sec, self.nanosec = sec, nanosec
+
+
+@pytest.mark.parametrize("stamp, reason", [
+    (Stamp(-1, 0), "cmd has a malformed stamp: stamp sec -1 is negative"),
+    (Stamp(10, 2 ** 32 - 1), "cmd has a malformed stamp: stamp nanosec 4294967295 is outside [0, 1e9)"),
+    (Stamp(2 ** 31 - 1, 0), "cmd is stamped 2147483637.000 s in the future (limit 0.3 s)"),
+    (Stamp(20, 0), "cmd is stamped 10.000 s in the future (limit 0.3 s)"),
+    (10 * S + int(0.31 * S), "cmd is stamped 0.310 s in the future (limit 0.3 s)"),
+], ids=["negative", "nanosec_overflow", "int32_max", "10s_ahead", "just_too_far_ahead"])
+def test_guard_refuses_malformed_and_future_stamps_as_it_refuses_stale_ones(stamp, reason):
+    guard, _ = make_guard()
+    assert not guard.accept(10 * S, stamp, [0.1, -0.2], "cmd")
+    assert guard.last_error == reason and guard.counts["refused"] == 1 and guard.counts["commands"] == 0
+    assert guard.tick(10 * S)  # nothing accepted: still stopped
+    assert guard.accept(10 * S, Stamp(10, int(0.29 * S)), [0.1], "cmd")  # within the window, either way
+
+
+def test_guard_watchdog_trips_when_the_clock_goes_back_behind_the_last_command():
+    guard, log = make_guard(watchdog=0.5)
+    assert guard.accept(100 * S, 100 * S, [0.1], "cmd")
+    assert not guard.tick(100 * S + S // 10)
+    assert guard.tick(1 * S)  # /clock jumped back 99 s: no telling how old the last command is
+    assert log.lines[-1] == ("error", "watchdog: the clock went back 99.000 s behind the last command: stopping")
+    assert guard.counts["watchdog_trips"] == 1
+    assert guard.accept(1 * S, 1 * S, [0.1], "cmd") and not guard.tick(1 * S)  # fresh on the new clock: moves
+
+
 def test_guard_limit_scales_the_whole_vector_by_one_factor_and_counts_it():
     guard, _ = make_guard()
     limits = [1.0, 2.0, 0.5]
@@ -294,6 +326,28 @@ def test_invalid_commands_are_answered_with_zeros_and_reported(arm):
     assert rig.answer(rig.command([0.2] * 6)) == [0.2] * 6  # and a valid command after them moves the arm
 
 
+def test_a_nan_joint_position_holds_the_arm_and_hostile_stamps_do_not_kill_the_driver(arm):
+    rig, proc, watch = arm()
+    s = NAMES.index("s")
+    rig.q[s] = math.nan  # a comparison with NaN is False: no limit would ever stop it
+    rig.spin_until(lambda: math.isnan(rig.driver_states[-1][1][s]), 1.0, "the driver has the NaN position")
+    assert zeros(rig.answer(rig.command([0.5, 0, 0, 0, 0, 0])))
+    rig.spin_until(lambda: "joint state is not finite" in rig.diagnostics["last_error"], 2.0, "the refusal is reported")
+    rig.q[s] = 0.0
+    rig.spin_until(lambda: rig.driver_states[-1][1][s] == 0.0, 1.0, "the driver has a finite position again")
+
+    # stamps rclpy's own Time would raise on, or that lie in the future: refused, and the driver lives on
+    for sec, nanosec in ((-1, 0), (10, 2 ** 32 - 1), (2 ** 31 - 1, 0)):
+        msg = rig._joint_state(name=list(NAMES), position=[], velocity=[0.1] * 6, effort=[])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        rig.cmd_pub.publish(msg)
+    ahead = rig.command([0.1] * 6, age_s=-10.0)  # stamped 10 s ahead
+    assert zeros(rig.answer(ahead))
+    rig.spin_until(lambda: rig.count("refused") >= 5, 2.0, "every hostile command is counted as refused")
+    assert proc.poll() is None, watch.text()
+    assert rig.answer(rig.command([0.2] * 6)) == [0.2] * 6  # and a good command after them moves the arm
+
+
 def test_a_joint_near_a_limit_moves_only_away_from_it(arm):
     u, b = NAMES.index("u"), NAMES.index("b")
     rig, _, _ = arm("joints.limit_margin:=0.1")
@@ -361,6 +415,21 @@ def test_the_e_stop_holds_the_arm_until_released_and_a_fresh_command_comes(arm):
     assert rig.answer(rig.command([0.1] * 6)) == [0.1] * 6  # a fresh one does
     assert "EMERGENCY STOP: the arm held stopped until e_stop is released" in watch.text()
     assert took < 0.3
+
+
+@pytest.mark.parametrize("reliability", ["RELIABLE", "BEST_EFFORT"])
+def test_an_e_stop_from_a_plain_volatile_publisher_is_heard(arm, reliability):
+    """As `ros2 topic pub /ns/e_stop std_msgs/msg/Bool "{data: true}"` sends it (volatile), or a panel (best effort)."""
+    from vs_runtime.ros import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    rig, _, _ = arm()
+    assert rig.answer(rig.command([0.1] * 6)) == [0.1] * 6
+    qos = QoSProfile(depth=10, reliability=getattr(ReliabilityPolicy, reliability), durability=DurabilityPolicy.VOLATILE)
+    pub = rig.node.create_publisher(rig._bool, "e_stop", qos)
+    rig.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, "the driver's e_stop reader matches")
+    pub.publish(rig._bool(data=True))
+    rig.spin_until(lambda: rig.count("e_stops") == 1, 2.0, "the driver latches the e-stop")
+    assert zeros(rig.answer(rig.command([0.1] * 6)))
 
 
 def test_no_motion_before_the_first_joint_state(arm):

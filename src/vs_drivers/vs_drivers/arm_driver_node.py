@@ -25,12 +25,12 @@ import math
 from typing import NamedTuple, Sequence
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
-from vs_runtime.interfaces import Bool, DiagnosticArray, JointState
+from vs_runtime.interfaces import DiagnosticArray, JointState
 from vs_common.params_util import declare_params
-from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
+from vs_runtime.ros import Node, run_node
 from vs_control.hp3jc import Hp3jc
 from vs_drivers.command_guard import CommandGuard
-from vs_drivers.guarded_driver import GuardedDriver
+from vs_drivers.guarded_driver import GuardedDriver, subscribe_e_stop
 from vs_drivers.nxc100_backends import JOINT_NAMES
 
 _ARM = Hp3jc()
@@ -133,7 +133,7 @@ class ArmDriver(GuardedDriver, Node):
         self.joints_pub = self.create_publisher(JointState, "joint_states", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(JointState, "joint_velocity_cmd", self.on_command, 10)
-        self.create_subscription(Bool, "e_stop", self.on_e_stop, qos_profile_latched)
+        subscribe_e_stop(self, self.on_e_stop)
         self.create_timer(1.0 / self.p["publish_rate"], self.tick)
         self.create_timer(1.0, self.report)
         self.get_logger().info(f"backend {self.p['backend']}, joints {self.joints.names}, "
@@ -163,9 +163,13 @@ class ArmDriver(GuardedDriver, Node):
         if state is None:
             self.guard.refuse("joint_velocity_cmd before the arm reported a joint state")
             return zeros
+        if not all(math.isfinite(q) for q in state.position):
+            # a NaN position passes every limit comparison (all are False): where the arm is, is unknown
+            self.guard.refuse(f"the arm's joint state is not finite: {list(state.position)}")
+            return zeros
         by_name = dict(zip(names, rates))
         values = [by_name[n] for n in self.joints.names]
-        if not self.guard.accept(self.get_clock().now().nanoseconds, Time.from_msg(msg.header.stamp).nanoseconds,
+        if not self.guard.accept(self.get_clock().now().nanoseconds, msg.header.stamp,
                                  values, "joint_velocity_cmd"):
             return zeros
         return self._away_from_limits(self.guard.limit(values, self.joints.velocity_max), state.position)

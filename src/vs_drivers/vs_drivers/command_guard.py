@@ -16,6 +16,7 @@ import math
 from typing import Callable, Sequence
 
 from vs_common.diagnostics import ERROR, OK, WARN
+from vs_common.stamps import stamp_ns as _stamp_ns
 
 LOG_PERIOD = 2.0  # s between two log lines of one kind of failure: a 50 Hz stream of them says nothing more
 
@@ -42,17 +43,26 @@ class CommandGuard:
         self.last_error = ""
 
     # -- commands -----------------------------------------------------------------------------
-    def accept(self, now_ns: int, stamp_ns: int, values: Sequence[float], what: str) -> bool:
+    def accept(self, now_ns: int, stamp, values: Sequence[float], what: str) -> bool:
         """True if the command may move the robot; False: it was refused or the e-stop holds, send zeros.
 
-        A valid command feeds the watchdog even under the e-stop, so that motion can resume at the
-        release only through the check of a fresh one.
+        ``stamp`` is the command's header stamp (builtin_interfaces/Time, or nanoseconds). It must lie
+        within ``max_command_age`` of now, either way: a command stamped in the future is no fresher
+        than one from the past (a wrong clock, a replay, a hostile sender). A valid command feeds the
+        watchdog even under the e-stop, so that motion can resume at the release only through the
+        check of a fresh one.
         """
+        try:
+            stamp_ns = stamp if isinstance(stamp, int) else _stamp_ns(stamp)
+        except (ValueError, TypeError, AttributeError) as exc:
+            return self.refuse(f"{what} has a malformed stamp: {exc}")
         if not all(math.isfinite(v) for v in values):
             return self.refuse(f"{what} is not finite: {list(values)}")
         age = now_ns - stamp_ns
         if age > self._max_age_ns:
             return self.refuse(f"{what} is {age / 1e9:.3f} s old (limit {self._max_age_ns / 1e9} s)")
+        if -age > self._max_age_ns:
+            return self.refuse(f"{what} is stamped {-age / 1e9:.3f} s in the future (limit {self._max_age_ns / 1e9} s)")
         self.counts["commands"] += 1
         self._last_cmd_ns = now_ns
         self._last_stamp_ns = stamp_ns
@@ -106,12 +116,23 @@ class CommandGuard:
 
     # -- periodic -----------------------------------------------------------------------------
     def tick(self, now_ns: int) -> bool:
-        """Run the watchdog; True while the robot must be held stopped (tripped, nothing yet, or e-stop)."""
-        if not self.tripped and (self._last_cmd_ns is None or now_ns - self._last_cmd_ns > self._watchdog_ns):
-            self.tripped = True
-            self.counts["watchdog_trips"] += 1
-            self._log.error(f"watchdog: no command for {self.watchdog_timeout} s: stopping")
+        """Run the watchdog; True while the robot must be held stopped (tripped, nothing yet, or e-stop).
+
+        A clock that went back behind the last command (a restarted simulator, a jump of /clock) trips
+        it too: how long ago that command came can no longer be told.
+        """
+        if not self.tripped:
+            since = None if self._last_cmd_ns is None else now_ns - self._last_cmd_ns
+            if since is None or since > self._watchdog_ns:
+                self._trip(f"watchdog: no command for {self.watchdog_timeout} s: stopping")
+            elif since < 0:
+                self._trip(f"watchdog: the clock went back {-since / 1e9:.3f} s behind the last command: stopping")
         return self.tripped or self.e_stopped
+
+    def _trip(self, why: str) -> None:
+        self.tripped = True
+        self.counts["watchdog_trips"] += 1
+        self._log.error(why)
 
     def call(self, action: Callable[[], None]) -> None:
         """Run a backend action; a device failure (RuntimeError) is counted and logged, never raised."""

@@ -7,8 +7,24 @@ watchdog's hold, the stamp of the stops they send of their own accord, and a sto
 """
 from __future__ import annotations
 
-from vs_runtime.ros import Time
+from vs_runtime.interfaces import Bool
+from vs_runtime.ros import DurabilityPolicy, QoSProfile, ReliabilityPolicy, Time, qos_profile_latched
 from vs_drivers.command_guard import stop_on_exit
+
+# A best-effort, volatile reader matches every writer, whatever its QoS: `ros2 topic pub` (reliable,
+# volatile), a latched supervisor, a best-effort panel. Only a transient-local reader gets a latched
+# value published before the driver started; each reader alone misses one kind of e-stop.
+E_STOP_QOS = (qos_profile_latched,
+              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE))
+
+
+def subscribe_e_stop(node, callback) -> None:
+    """``e_stop`` (std_msgs/Bool) from any publisher a user is likely to use, latched ones included.
+
+    A latched sample arrives on both readers: ``callback`` must take a repeated value as it takes one.
+    """
+    for qos in E_STOP_QOS:
+        node.create_subscription(Bool, "e_stop", callback, qos)
 
 
 class GuardedDriver:

@@ -29,7 +29,8 @@ import numpy as np
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
 from vs_runtime.interfaces import Bool, DiagnosticArray, DiagnosticStatus, JointState, PointStamped
 from vs_common.params_util import declare_params
-from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
+from vs_runtime.ros import Node, Time, run_node
+from vs_drivers.guarded_driver import subscribe_e_stop
 from vs_control.hp3jc import Hp3jc, UnreachableError
 from vs_drivers.nxc100_backends import JOINT_NAMES, ArmBackend, SimBackend
 from vs_drivers.ptp_queue import GoalQueue, GoalQueueParams
@@ -105,7 +106,7 @@ class Nxc100Driver(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         # deep enough for a burst between two spins: the driver prunes the goals itself, DDS must not drop them first
         self.create_subscription(PointStamped, "goal", self.on_goal, 100)
-        self.create_subscription(Bool, "e_stop", self.on_e_stop, qos_profile_latched)
+        subscribe_e_stop(self, self.on_e_stop)
         self.create_timer(1.0 / self.p["control_rate"], self.tick)
         self.create_timer(1.0 / self.p["status_rate"], lambda: self.publish_status(force=True))
         self.create_timer(1.0, self.report)

@@ -15,12 +15,12 @@ from __future__ import annotations
 import math
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
-from vs_runtime.interfaces import Bool, DiagnosticArray, JointState, Odometry, TwistStamped
+from vs_runtime.interfaces import DiagnosticArray, JointState, Odometry, TwistStamped
 from vs_common.params_util import declare_params
-from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
+from vs_runtime.ros import Node, run_node
 from vs_control.marco_kinematics import MarcoParams
 from vs_drivers.command_guard import CommandGuard
-from vs_drivers.guarded_driver import GuardedDriver
+from vs_drivers.guarded_driver import GuardedDriver, subscribe_e_stop
 from vs_drivers.pioneer_backend import PioneerBackend, SimBackend
 
 DEFAULTS = {
@@ -54,7 +54,7 @@ class PioneerDriver(GuardedDriver, Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(TwistStamped, "cmd_vel", self.on_cmd_vel, 10)
         self.create_subscription(JointState, "pan_tilt/cmd", self.on_head_cmd, 10)
-        self.create_subscription(Bool, "e_stop", self.on_e_stop, qos_profile_latched)
+        subscribe_e_stop(self, self.on_e_stop)
         self.create_timer(1.0 / self.p["publish_rate"], self.tick)
         self.create_timer(1.0, self.report)
         self.get_logger().info(f"backend {self.p['backend']}, watchdog {self.p['watchdog_timeout']} s")
@@ -72,7 +72,7 @@ class PioneerDriver(GuardedDriver, Node):
     def _checked(self, stamp, values: list[float], limits: list[float], what: str) -> list[float]:
         """``values`` each clamped to its limit, or zeros if refused or under the e-stop."""
         now = self.get_clock().now().nanoseconds
-        if not self.guard.accept(now, Time.from_msg(stamp).nanoseconds, values, what):
+        if not self.guard.accept(now, stamp, values, what):
             return [0.0] * len(values)
         # each axis alone, as the Pioneer always has: base and neck limits are independent
         return [self.guard.limit([v], [limit])[0] for v, limit in zip(values, limits)]

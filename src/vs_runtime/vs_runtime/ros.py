@@ -72,6 +72,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     import signal
     import sys
     import threading
+    import traceback
 
     faulthandler.enable()  # a crash in native code (DDS, pybullet) still says where it happened
     if RUNTIME == "rclpy":
@@ -94,8 +95,19 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             return 1
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        failures = 0
         while ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as exc:  # noqa: BLE001  (whatever a callback raised on its input)
+                # bad input must not end a node: a dead driver no longer stops its robot, a dead
+                # detector stops the graph. The input is dropped, the fault said (whole, the first time).
+                failures += 1
+                detail = "\n" + traceback.format_exc() if failures == 1 else ""
+                node.get_logger().error(f"a callback failed on its input, which is dropped ({failures} so far): "
+                                        f"{type(exc).__name__}: {exc}{detail}", throttle_duration_sec=2.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

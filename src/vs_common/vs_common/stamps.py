@@ -1,0 +1,19 @@
+"""builtin_interfaces/Time -> nanoseconds, refusing what cannot be a ROS time.
+
+rclpy's ``Time.from_msg`` raises on a negative ``sec`` (and the embedded runtime's does as ours), and
+neither says that ``nanosec`` beyond a second is malformed: a hostile stamp must become a clear refusal
+in the node that reads it, never an exception out of its callback.
+"""
+from __future__ import annotations
+
+NS_PER_S = 1_000_000_000
+
+
+def stamp_ns(stamp) -> int:
+    """Nanoseconds of a builtin_interfaces/Time; ValueError naming the fault if it is not a valid time."""
+    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    if sec < 0:
+        raise ValueError(f"stamp sec {sec} is negative")
+    if not 0 <= nanosec < NS_PER_S:
+        raise ValueError(f"stamp nanosec {nanosec} is outside [0, 1e9)")
+    return sec * NS_PER_S + nanosec
