@@ -222,6 +222,20 @@ def test_a_pair_without_the_ball_publishes_nothing_and_counts_a_miss(detector, w
     webcams.wait_counts({"pairs": before["pairs"] + 2, "detections": before["detections"] + 1})
 
 
+def test_a_negative_stamp_is_dropped_with_a_message_and_the_node_lives_on(detector, webcams, rendered):
+    """rclpy's Time.from_msg raises on it inside the callback: the node's spin loop must survive that."""
+    proc, watch = detector
+    before = webcams.counts()
+    later = STAMP_NS + 7 * 10 ** 8
+    webcams.publish(*rendered, -10 ** 9, -10 ** 9)  # sec = -1
+    assert watch.wait_for(lambda line: "a callback failed on its input, which is dropped" in line, 10), watch.text()
+    webcams.publish(*rendered, later, later)
+    webcams.spin_until(lambda: later in webcams.points, 5, "the point of the next, good pair")
+    webcams.wait_counts({"frames": before["frames"] + 4, "pairs": before["pairs"] + 1,
+                         "detections": before["detections"] + 1})
+    assert proc.poll() is None, watch.text()
+
+
 def test_images_with_different_stamps_are_not_paired(detector, webcams, rendered):
     before = webcams.counts()
     left_stamp, right_stamp, later = STAMP_NS + 3 * 10 ** 8, STAMP_NS + 3 * 10 ** 8 + 10 ** 6, STAMP_NS + 4 * 10 ** 8

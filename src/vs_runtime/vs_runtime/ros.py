@@ -61,6 +61,17 @@ qos_profile_latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def _where(exc: BaseException) -> str:
+    """Where a callback's exception came from: the project's innermost frame, and the innermost one."""
+    import traceback
+    from pathlib import Path
+
+    frames = traceback.extract_tb(exc.__traceback__)
+    ours = [f for f in frames if "/vs_" in f.filename and "/vs_runtime/" not in f.filename]
+    picked = [f for f in (ours[-1] if ours else None, frames[-1] if frames else None) if f is not None]
+    return ", in ".join(dict.fromkeys(f"{f.name} at {Path(f.filename).name}:{f.lineno}" for f in picked)) or "?"
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """init, build the node, spin until Ctrl-C / SIGTERM / shutdown, clean up. Returns an exit code.
 
@@ -72,7 +83,6 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     import signal
     import sys
     import threading
-    import traceback
 
     faulthandler.enable()  # a crash in native code (DDS, pybullet) still says where it happened
     if RUNTIME == "rclpy":
@@ -105,9 +115,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 # bad input must not end a node: a dead driver no longer stops its robot, a dead
                 # detector stops the graph. The input is dropped, the fault said (whole, the first time).
                 failures += 1
-                detail = "\n" + traceback.format_exc() if failures == 1 else ""
                 node.get_logger().error(f"a callback failed on its input, which is dropped ({failures} so far): "
-                                        f"{type(exc).__name__}: {exc}{detail}", throttle_duration_sec=2.0)
+                                        f"{type(exc).__name__}: {exc} ({_where(exc)})", throttle_duration_sec=2.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
