@@ -221,11 +221,26 @@ def test_sequence_gaps_repeats_wrap_and_sender_restart_are_counted():
     assert [f.seq for f in parser.feed(wire.getvalue())] == [65533, 65534, 65535, 0, 3, 4]
     c = parser.counters()
     assert (c["dropped"], c["repeated"], c["seq_resets"]) == (2, 1, 0)
-    # The unit reboots and counts from 0 again: a backward jump, accepted, not 65000 drops.
+    # The unit reboots and counts from 0 again: its first frame is withheld (it could be an old one),
+    # the second confirms the restart and is served; no 65000 drops.
     restarted = CvsEmulator(io.BytesIO(), first_seq=0)
-    assert [f.seq for f in parser.feed(restarted.send(SQUARE))] == [0]
+    assert parser.feed(restarted.send(SQUARE)) == []
+    assert [f.seq for f in parser.feed(restarted.send(SQUARE))] == [1]
     c = parser.counters()
-    assert (c["dropped"], c["seq_resets"]) == (2, 1)
+    assert (c["dropped"], c["out_of_order"], c["seq_resets"]) == (2, 1, 1)
+
+
+def test_an_old_frame_come_again_is_never_served():
+    """Sequence 10, 11, 10, 12, 10: each late 10 is an old frame come again, not a restart of the sender."""
+    wire = io.BytesIO()
+    emu = CvsEmulator(wire, first_seq=10)
+    frames = [emu.send(SQUARE) for _ in range(3)]  # 10, 11, 12
+    parser = FrameParser()
+    served = [f.seq for chunk in (frames[0], frames[1], frames[0], frames[2], frames[0])
+              for f in parser.feed(chunk)]
+    assert served == [10, 11, 12]
+    c = parser.counters()
+    assert (c["out_of_order"], c["repeated"], c["seq_resets"], c["dropped"]) == (2, 0, 0, 0)
 
 
 def test_emulator_faults_shape_the_bytes_as_asked():

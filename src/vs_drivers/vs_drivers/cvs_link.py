@@ -83,7 +83,7 @@ CAPTURE_MODULO = 1 << 32
 
 # Receiver-side rejection and sequence counters, in the order diagnostics list them.
 COUNTER_NAMES = ("frames", "garbage_bytes", "bad_kind", "bad_length", "bad_crc", "truncated", "bad_values",
-                 "repeated", "dropped", "seq_resets")
+                 "repeated", "out_of_order", "dropped", "seq_resets")
 
 
 class Status(IntEnum):
@@ -232,8 +232,12 @@ class FrameParser:
     still found. ``garbage_bytes`` counts bytes skipped outside any frame with a valid CRC.
 
     ``dropped`` counts sequence numbers missing between accepted frames, whatever lost them (the
-    line, or a rejection here). A backward jump of more than half the sequence range is counted
-    in ``seq_resets`` and accepted: the CVS restarted and counts from its new start.
+    line, or a rejection here). A frame behind the last one (a forward gap of half the range or
+    more) is either an old frame come again (a replay, a loop in the line) or the first of a CVS
+    that restarted: sequence numbers alone cannot tell, so it is never served (``out_of_order``),
+    and only a second frame that follows it in sequence confirms the restart (``seq_resets``):
+    10, 11, 10, 12 serves 10, 11, 12; a restart 1200, 0, 1 serves 1200, 1. Two old frames come
+    again in order (10, 11 after 12) look exactly like a restart and are served.
     """
 
     def __init__(self, image_size: tuple[int, int] | None = None) -> None:
@@ -241,6 +245,7 @@ class FrameParser:
         self._buf = bytearray()
         self._counts = dict.fromkeys(COUNTER_NAMES, 0)
         self._last_seq: int | None = None
+        self._behind: int | None = None  # the last frame seen behind _last_seq: a restart, if one follows it
 
     def counters(self) -> dict[str, int]:
         return dict(self._counts)
@@ -254,7 +259,7 @@ class FrameParser:
         """Start afresh after a reconnection: drop a partial frame (counted as garbage), whose rest
         will never come, and forget the last sequence number, as the sender may have restarted too."""
         self._discard(len(self._buf))
-        self._last_seq = None
+        self._last_seq = self._behind = None
 
     def feed(self, data: bytes) -> list[VisionFrame]:
         """Add received bytes; return the frames they completed that are valid and new."""
@@ -299,9 +304,13 @@ class FrameParser:
                 return False
             if gap < SEQ_MODULO // 2:
                 self._counts["dropped"] += gap - 1
-            else:
+            elif self._behind is not None and seq == (self._behind + 1) % SEQ_MODULO:
                 self._counts["seq_resets"] += 1
-        self._last_seq = seq
+            else:
+                self._behind = seq
+                self._counts["out_of_order"] += 1
+                return False
+        self._last_seq, self._behind = seq, None
         return True
 
     def _reject(self, reason: str, skip: int) -> None:
