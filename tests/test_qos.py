@@ -139,3 +139,27 @@ def test_rclpy_options_the_embedded_runtime_lacks_are_refused_by_name(call, opti
         getattr(node, call)(*args)  # without the option it works
     finally:
         ctx.shutdown()
+
+
+@pytest.mark.parametrize("user_uri", [
+    '<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>'
+    '</General></Domain></CycloneDDS>',
+    "file://{path}",
+], ids=["inline", "file"])
+def test_a_users_interface_choice_and_localhost_range_start_together(user_uri, tmp_path, monkeypatch):
+    """LOCALHOST selects lo; a CYCLONEDDS_URI selecting lo too made Cyclone refuse to start (issue 7)."""
+    from graph_helpers import fresh_domain
+    from vs_runtime import embedded
+
+    xml = tmp_path / "mine.xml"
+    xml.write_text('<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface name="lo"/>'
+                   '</Interfaces></General></Domain></CycloneDDS>')
+    monkeypatch.setenv("CYCLONEDDS_URI", user_uri.format(path=xml))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = embedded.Context()
+    ctx.init(["prog"])
+    try:
+        embedded.Node("both", context=ctx, enable_rosout=False)
+    finally:
+        ctx.shutdown()

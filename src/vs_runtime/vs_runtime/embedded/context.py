@@ -47,16 +47,19 @@ def cyclone_config() -> str:
     parts = [base]
     rng = discovery_range()
     peers = [p for p in os.environ.get("ROS_STATIC_PEERS", "").split(";") if p.strip()]
+    user = os.environ.get("CYCLONEDDS_URI", "").strip()
+    # Cyclone refuses an interface selected twice: where the user's configuration picks interfaces,
+    # the discovery range adds none of its own (the user's choice of interface is theirs)
+    loopback = "" if _selects_interfaces(user) else (
+        "<Interfaces><NetworkInterface address=\"127.0.0.1\"/></Interfaces>")
     if rng == "LOCALHOST":
         peers = ["localhost"] + peers
         parts.append(
-            "<CycloneDDS><Domain id=\"any\"><General><Interfaces>"
-            "<NetworkInterface address=\"127.0.0.1\"/></Interfaces>"
+            f"<CycloneDDS><Domain id=\"any\"><General>{loopback}"
             "<AllowMulticast>false</AllowMulticast></General></Domain></CycloneDDS>")
     elif rng == "OFF":
         parts.append(
-            "<CycloneDDS><Domain id=\"any\"><General><Interfaces>"
-            "<NetworkInterface address=\"127.0.0.1\"/></Interfaces>"
+            f"<CycloneDDS><Domain id=\"any\"><General>{loopback}"
             "<AllowMulticast>false</AllowMulticast></General>"
             "<Discovery><ParticipantIndex>none</ParticipantIndex></Discovery></Domain></CycloneDDS>")
         peers = []
@@ -66,10 +69,24 @@ def cyclone_config() -> str:
             "<CycloneDDS><Domain id=\"any\"><Discovery><ParticipantIndex>auto</ParticipantIndex>"
             f"<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers>"
             "</Discovery></Domain></CycloneDDS>")
-    user = os.environ.get("CYCLONEDDS_URI", "").strip()
     if user:
         parts.append(user)
     return ",".join(parts)
+
+
+def _selects_interfaces(uri: str) -> bool:
+    """Whether a CYCLONEDDS_URI (inline XML, or comma-separated files) chooses network interfaces."""
+    texts = []
+    for item in (part.strip() for part in uri.split(",")):
+        if item.startswith("<"):
+            texts.append(item)
+        elif item:
+            path = item[len("file://"):] if item.startswith("file://") else item
+            try:
+                texts.append(open(path).read())
+            except OSError:
+                pass  # Cyclone itself says what is wrong with the file
+    return any(tag in text for text in texts for tag in ("<NetworkInterface", "<NetworkInterfaceAddress"))
 
 
 def _pin_malloc_thresholds() -> None:
