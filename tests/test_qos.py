@@ -146,20 +146,28 @@ def test_rclpy_options_the_embedded_runtime_lacks_are_refused_by_name(call, opti
     '</General></Domain></CycloneDDS>',
     "file://{path}",
 ], ids=["inline", "file"])
-def test_a_users_interface_choice_and_localhost_range_start_together(user_uri, tmp_path, monkeypatch):
-    """LOCALHOST selects lo; a CYCLONEDDS_URI selecting lo too made Cyclone refuse to start (issue 7)."""
-    from graph_helpers import fresh_domain
-    from vs_runtime import embedded
+def test_a_users_interface_choice_and_localhost_range_start_together(user_uri, tmp_path):
+    """LOCALHOST selects lo; a CYCLONEDDS_URI selecting it too made Cyclone refuse to start (issue 7)."""
+    import subprocess
+    import time
+
+    from graph_helpers import OutputWatcher, private_env, vs_command
 
     xml = tmp_path / "mine.xml"
-    xml.write_text('<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface name="lo"/>'
+    xml.write_text('<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface address="127.0.0.1"/>'
                    '</Interfaces></General></Domain></CycloneDDS>')
-    monkeypatch.setenv("CYCLONEDDS_URI", user_uri.format(path=xml))
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(fresh_domain()))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    ctx = embedded.Context()
-    ctx.init(["prog"])
+    env = private_env(CYCLONEDDS_URI=user_uri.format(path=xml), VS_RUNTIME="dds")
+    proc = subprocess.Popen(vs_command("run", "vs_perception", "blob_detector"), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, env=env)
+    watch = OutputWatcher(proc)
     try:
-        embedded.Node("both", context=ctx, enable_rosout=False)
+        deadline, listed = time.monotonic() + 30, ""
+        while "/blob_detector" not in listed.split() and time.monotonic() < deadline and proc.poll() is None:
+            listed = subprocess.run(vs_command("node", "list", "--spin-time", "2"), capture_output=True, text=True,
+                                    env=env, timeout=60).stdout
+        assert "/blob_detector" in listed.split(), listed + watch.text()
+        assert proc.poll() is None, watch.text()
     finally:
-        ctx.shutdown()
+        proc.terminate()
+        proc.wait(10)
+    assert "DDSException" not in watch.text(), watch.text()
