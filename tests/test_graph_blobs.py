@@ -16,16 +16,15 @@ pytestmark = pytest.mark.graph
 def test_features_match_ground_truth(tmp_path, monkeypatch):
     """Every detected blob centre within 0.5 px of the projected disc centre, order never changing."""
     from vs_tools.bag_analysis import compare_features, read_topic
-    from vs_tools.launcher import Launcher, load_graph
-    from vs_tools.demo import recorder_spec
+    from vs_tools.demo import graph_run, wait_sim_time
 
     for key, value in private_env().items():
         monkeypatch.setenv(key, value)
     bag = tmp_path / "bag"
-    specs = load_graph(GRAPHS / "blobs_sim.yaml") + [recorder_spec(bag)]
-    log = tmp_path / "launch.log"
-    with open(log, "w") as out:
-        assert Launcher(specs, out=out).run(duration=8.0) == 0, log.read_text()
+    # 2 s of the graph's own time (50 frames), however long the start takes on a loaded machine
+    with graph_run("blobs_sim.yaml", bag, tmp_path / "launch.log", max_duration=120) as (launcher, node):
+        wait_sim_time(node, 2.0, timeout=90)
+    assert launcher.exit_code == 0 and not launcher.failed, launcher.log_text[-3000:]
     result = compare_features(read_topic(bag, "/marco/features"), read_topic(bag, "/marco/ground_truth/features"))
     assert result.frames >= 20, result.summary()
     assert result.answered >= result.frames - 2, result.summary()  # the last frames may be cut by the stop

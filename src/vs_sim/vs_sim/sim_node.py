@@ -112,6 +112,7 @@ class SimNode(Node):
         self.lockstep_timeouts = 0
         self.awaiting: dict[str, int] = {}  # lockstep topic -> stamp (ns) it has not answered yet
         self.awaiting_since = 0.0
+        self.graph_present = False  # lockstep: set once every camera topic has a reader
 
         # a failing camera, on demand: while true, frames are a uniform grey (tests of a lost pattern)
         self.blackout = False
@@ -218,9 +219,25 @@ class SimNode(Node):
             return
         self.robot.command_head(rates["pan"], rates["tilt"], self.world.time)
 
+    def _camera_publishers(self) -> list:
+        mono = [self.image_pub] if hasattr(self, "image_pub") else []
+        return mono + [image_pub for image_pub, _ in getattr(self, "stereo_pubs", {}).values()]
+
+    def _graph_present(self) -> bool:
+        """In lockstep, time starts once every camera topic has a reader: a frame published before the
+        graph's discovery matched (seconds, with Fast DDS on a loaded machine) would reach nobody, and
+        the wait for its answer would end only at the lockstep time-out."""
+        if not self.graph_present:
+            self.graph_present = all(pub.get_subscription_count() > 0 for pub in self._camera_publishers())
+            if self.graph_present:
+                self.get_logger().info("lockstep: every camera topic has a reader: simulated time runs")
+        return self.graph_present
+
     def _tick(self) -> None:
         now = time.monotonic()
         elapsed, self.last_wall = now - self.last_wall, now
+        if self.lockstep and not self._graph_present():
+            return
         if self.awaiting:
             if now - self.awaiting_since < self.p["lockstep.timeout"]:
                 return  # simulated time stands still while the graph works on the last frame

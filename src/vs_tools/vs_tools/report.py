@@ -169,7 +169,12 @@ def nxc100_report(bag: Path, out: Path, goal_offset=(-0.07, 0.0, 0.0)) -> tuple[
     status = [(t / 1e9, {kv.key: kv.value for kv in m.values}, m.message) for t, m in read_topic(bag, "/nxc100/move_status")]
     if len(ball) == 0 or len(tool) == 0:
         raise ValueError(f"{bag}: no ground truth of the ball or the tool: nothing to plot")
-    target = ball[:, 1:] + np.asarray(goal_offset)
+    # paired by stamp: the recorder may have missed a sample of either topic (the first, the last)
+    ball_at = {row[0]: row[1:] for row in ball}
+    tool = tool[np.array([t in ball_at for t in tool[:, 0]])]
+    if len(tool) == 0:
+        raise ValueError(f"{bag}: no tool sample has a ball sample of its stamp")
+    target = np.array([ball_at[t] for t in tool[:, 0]]) + np.asarray(goal_offset)
     reach = np.linalg.norm(tool[:, 1:] - target, axis=1)
     t0 = ball[0, 0]
     figures = []
