@@ -50,7 +50,7 @@ def test_camera_to_base_does_better_than_the_thesis(calibration):
     assert doc["residuals_m"]["mean"] < 0.010 and doc["residuals_m"]["max"] < 0.030, doc["residuals_m"]
 
 
-def _track(tmp_path, monkeypatch, calibration, ball: str, seconds: float):
+def _track(tmp_path, monkeypatch, calibration, ball: str, seconds: float, node_env: dict | None = None):
     from vs_tools.bag_analysis import read_topic, stamp_ns
     from vs_tools.demo import NXC100_TOPICS, graph_run, wait_sim_time
 
@@ -58,7 +58,7 @@ def _track(tmp_path, monkeypatch, calibration, ball: str, seconds: float):
         monkeypatch.setenv(key, value)
     bag = tmp_path / "bag"
     with graph_run("nxc100_sim.yaml", bag, tmp_path / "launch.log", {"calibration": str(calibration), "ball": ball},
-                   topics=NXC100_TOPICS) as (launcher, node):
+                   topics=NXC100_TOPICS, node_env=node_env) as (launcher, node):
         wait_sim_time(node, seconds, timeout=10 * seconds)
     assert not launcher.failed, launcher.log_text[-3000:]
     ball_gt = {stamp_ns(m): np.array([m.point.x, m.point.y, m.point.z])
@@ -79,7 +79,11 @@ def test_the_arm_reaches_a_still_ball(tmp_path, monkeypatch, calibration):
 
 
 def test_the_arm_follows_a_moving_ball(tmp_path, monkeypatch, calibration):
-    t, err, status = _track(tmp_path, monkeypatch, calibration, "track", 25.0)
+    # The simulator on the embedded runtime, the rest on the default: on this 2-core machine the rclpy
+    # simulator is saturated (99% busy, two 640x480 renders per 0.1 s beside rclpy's costlier nodes),
+    # commands wait for its next frame, and moves take 0.25 s instead of 0.1 s (25 mm median instead of
+    # 15 mm; `vs demo nxc100` on each runtime shows it). Keeping the cell in real time is issue 10's.
+    t, err, status = _track(tmp_path, monkeypatch, calibration, "track", 25.0, node_env={"sim": {"VS_RUNTIME": "dds"}})
     following = err[t > t[0] + 5.0]  # after the first approach from the home pose
     # at 5 cm/s with moves of ~0.1 s between camera frames the tool trails by about a frame's travel
     assert np.median(following) < 0.020 and following.max() < 0.050, \
