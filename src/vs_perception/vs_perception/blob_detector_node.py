@@ -17,6 +17,9 @@ from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, run_node
 from vs_perception.blobs import BlobParams, BlobTracker, find_blobs
 
 
+DETECTABLE = ("mono8", "rgb8", "bgr8")  # 8-bit images find_blobs thresholds
+
+
 class BlobDetector(Node):
     def __init__(self) -> None:
         super().__init__("blob_detector")
@@ -44,6 +47,9 @@ class BlobDetector(Node):
         self.frames += 1
         points = None
         try:
+            if msg.encoding not in DETECTABLE:
+                # a valid image of another kind (mono16, 32FC1 depth) is still not one to threshold
+                raise ImageFormatError(f"encoding {msg.encoding!r}: the detector takes {list(DETECTABLE)}")
             detection = find_blobs(image_to_numpy(msg), self.params)
             points = self.tracker.update(detection.points, detection.areas)
             self.last_reason = self.tracker.reason
