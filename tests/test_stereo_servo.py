@@ -80,3 +80,39 @@ def test_target_leaving_the_view_ends_the_run_before_a_blind_move():
     run = SCENARIO.run(start, seed=3, feature=StereoFeature.STEREO_2D)
     assert run.status == "lost" and "left the view" in run.reason
     assert run.screws == [], "no screw may be computed from a partial view"
+
+
+# --------------------------------------------------------------------------- impossible features (issue 7)
+
+def _good_measurements() -> np.ndarray:
+    """What the nominal rig sees of the target 0.5 m ahead: u_l, v_l, u_r, v_r per point."""
+    from vs_control.stereo_servo_node import DEFAULTS
+    from vs_control.stereo_rig import ParallelStereoRig
+    from vs_sim.kinematic_servo import target_points
+
+    rig = ParallelStereoRig.from_params(DEFAULTS)
+    return rig, rig.project(target_points([0.0, 0.0, 0.5], 0.055))
+
+
+@pytest.mark.parametrize("case", ["one_pixel", "huge", "negative", "beyond_width"])
+def test_features_that_cannot_be_a_view_of_the_target_are_refused(case):
+    from vs_control.stereo_servo_node import check_measurements
+
+    rig, m = _good_measurements()
+    check_measurements(m, rig.width, rig.height)  # the real view passes
+    bad = {"one_pixel": np.tile(m[:1], (len(m), 1)), "huge": np.full_like(m, 1e30),
+           "negative": m - [200.0, 0.0, 200.0, 0.0], "beyond_width": m + [150.0, 0.0, 150.0, 0.0]}[case]
+    with pytest.raises(ValueError, match="outside the 200x200 images|within 2.0 px"):
+        check_measurements(bad, rig.width, rig.height)
+
+
+@pytest.mark.parametrize("kind", list(StereoFeature))
+def test_collinear_points_leave_the_interaction_matrix_short_of_rank_6_and_a_real_view_does_not(kind):
+    """Why stereo_servo refuses rank < 6: its pseudo-inverse would answer motion the features cannot see."""
+    from vs_control.stereo_features import StereoServoTask
+
+    rig, m = _good_measurements()
+    task = StereoServoTask(kind, rig, m, 0.5, "current")
+    assert np.linalg.matrix_rank(task.interaction_matrix(m), tol=1e-6) == 6
+    line = rig.project(np.array([[x, 0.0, 0.5] for x in np.linspace(-0.05, 0.05, len(m))]))
+    assert np.linalg.matrix_rank(task.interaction_matrix(line), tol=1e-6) < 6

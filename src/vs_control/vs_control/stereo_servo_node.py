@@ -41,6 +41,22 @@ DEFAULTS = {
 }
 
 
+MIN_SEPARATION_PX = 2.0  # two blob centres closer than this are one blob seen twice
+
+
+def check_measurements(m: np.ndarray, width: int, height: int) -> None:
+    """ValueError unless every point (rows u_l, v_l, u_r, v_r) lies in both images and no two coincide."""
+    u, v = m[:, [0, 2]], m[:, [1, 3]]
+    if np.any((u < 0) | (u > width) | (v < 0) | (v > height)):
+        raise ValueError(f"features outside the {width}x{height} images: {np.round(m, 1).tolist()}")
+    for cols in ((0, 1), (2, 3)):
+        pts = m[:, cols]
+        gaps = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+        np.fill_diagonal(gaps, np.inf)
+        if gaps.min() < MIN_SEPARATION_PX:
+            raise ValueError(f"two features lie within {MIN_SEPARATION_PX} px of each other in one image")
+
+
 class StereoServo(Node):
     def __init__(self) -> None:
         super().__init__("stereo_servo")
@@ -115,7 +131,12 @@ class StereoServo(Node):
         m = np.hstack(points)
         if not np.all(np.isfinite(m)):
             raise ValueError("features are not finite")
+        check_measurements(m, self.rig.width, self.rig.height)
         q = self._joint_positions(stamp_ns)
+        rank = np.linalg.matrix_rank(self.task.interaction_matrix(m), tol=1e-6)
+        if rank < 6:
+            # a degenerate pattern (points on a line, one depth) leaves screws unobserved: L+ would invent them
+            raise ValueError(f"the interaction matrix has rank {rank} < 6: the pattern cannot fix the rig's motion")
         v = self.task.velocity(m)  # refuses points without a positive disparity
         q_dot = np.linalg.pinv(self.arm.jacobian(q, self.T_tool_e), rcond=1e-6) @ v
         over = np.max(np.abs(q_dot) / self.arm.qd_max)
