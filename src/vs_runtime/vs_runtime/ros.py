@@ -113,7 +113,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
                 raise
             except Exception as exc:  # noqa: BLE001  (whatever a callback raised on its input)
                 # bad input must not end a node: a dead driver no longer stops its robot, a dead
-                # detector stops the graph. The input is dropped, the fault said (whole, the first time).
+                # detector stops the graph. The input is dropped, the fault said in one line with its place.
                 failures += 1
                 node.get_logger().error(f"a callback failed on its input, which is dropped ({failures} so far): "
                                         f"{type(exc).__name__}: {exc} ({_where(exc)})", throttle_duration_sec=2.0)
