@@ -34,14 +34,9 @@ class TwoRuntimes:
 
     def message(self, runtime: str, name: str) -> type:
         from vs_runtime.embedded import messages
-        from vs_runtime.interfaces import MESSAGES
+        from vs_runtime.interfaces import MESSAGES, rclpy_message
 
-        if runtime == "dds":
-            return messages.get_message(MESSAGES[name])
-        import importlib
-
-        pkg, _, cls = MESSAGES[name].split("/")
-        return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+        return (messages.get_message if runtime == "dds" else rclpy_message)(MESSAGES[name])
 
     def qos(self, runtime: str, latched: bool = False):
         mod = self.rclpy.qos if runtime == "rclpy" else self.embedded

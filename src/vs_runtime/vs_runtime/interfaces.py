@@ -74,13 +74,17 @@ def full_type_name(type_name: str) -> str:
 
 def get_message(type_name: str) -> type:
     """Message class for ``pkg/msg/Name`` (``pkg/Name`` accepted too) of the runtime in force."""
-    full = full_type_name(type_name)
     if use_rclpy():
-        pkg, _, name = full.split("/")
-        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+        return rclpy_message(type_name)
     from vs_runtime.embedded import messages
 
-    return messages.get_message(full)
+    return messages.get_message(full_type_name(type_name))
+
+
+def rclpy_message(type_name: str) -> type:
+    """The rclpy message class of ``pkg/msg/Name`` whatever runtime is in force (a process may hold both)."""
+    pkg, _, name = full_type_name(type_name).split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 def type_name_of(msg_or_type: Any) -> str:
