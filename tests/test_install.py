@@ -27,10 +27,16 @@ def test_tf2_msgs_is_built_and_its_message_crosses_rclpy_serialisation():
 
 
 def test_the_project_runs_on_rclpy_here_by_default():
-    from vs_runtime import interfaces, ros
+    import os
 
-    assert ros.RUNTIME == "rclpy"
-    assert interfaces.TFMessage.__module__.startswith("tf2_msgs.msg")
+    # in a process of its own without VS_RUNTIME: this one may have been started with VS_RUNTIME=dds
+    env = {k: v for k, v in os.environ.items() if k != "VS_RUNTIME"}
+    out = subprocess.run([sys.executable, "-c", "from vs_runtime import interfaces, ros; "
+                          "print(ros.RUNTIME, interfaces.TFMessage.__module__)"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    runtime, module = out.stdout.split()
+    assert runtime == "rclpy" and module.startswith("tf2_msgs.msg"), out.stdout
 
 
 def test_the_install_is_idempotent():
