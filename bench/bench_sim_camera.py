@@ -4,8 +4,11 @@ Ours = vs_sim's SimWorld (ground plane, BlobTarget board and discs) rendered thr
 PinholeCamera with the scene's default vertical field of view (45 deg) from StaticCamera's pose.
 Baseline = pybullet.getCameraImage on an empty world in its own client, with the same projection
 matrix, an equal view matrix (pybullet's computeViewMatrix from the same eye and target), the same
-renderer and flags. Both are timed in alternating blocks so that load from neighbours on this
-shared machine falls on both, with the EGL renderer where its plugin loads and with TinyRenderer.
+renderer and flags. With EGL, a third case renders SimWorld's scene with the plugin's shadow-map
+pass back on for each call (what pybullet does unless vs_sim.egl_shadow_pass turns it off, shadow=0
+or not): "pass/ours" is the speed-up of turning it off. All are timed in alternating blocks so that
+load from neighbours on this shared machine falls on each, with the EGL renderer where its plugin
+loads and with TinyRenderer.
 
     python bench/bench_sim_camera.py [--frames 100]
 """
@@ -27,6 +30,7 @@ for package in ("vs_runtime", "vs_common", "vs_perception", "vs_control", "vs_dr
 
 from vs_common.camera_model import PinholeCamera  # noqa: E402
 from vs_sim.scenes import BlobTarget, BlobTargetParams, StaticCamera, StaticCameraParams  # noqa: E402
+from vs_sim.egl_shadow_pass import shadow_map_flag  # noqa: E402
 from vs_sim.world import SimWorld  # noqa: E402
 
 WIDTH, HEIGHT, VFOV_DEG = 640, 480, 45.0
@@ -87,6 +91,19 @@ def c_stdout_silenced():
         os.close(saved)
 
 
+def with_shadow_pass(render):
+    """``render`` with the EGL plugin's shadow-map pass back on for the call (vs_sim.egl_shadow_pass)."""
+    flag = shadow_map_flag(pkgutil.get_loader("eglRenderer").get_filename())
+
+    def rendered():
+        flag.value = 1
+        try:
+            return render()
+        finally:
+            flag.value = 0
+    return rendered
+
+
 def measure(renderer: str, frames: int, camera: PinholeCamera, rig_params: StaticCameraParams) -> dict:
     """fps of SimWorld.render of the blob scene and of bare getCameraImage, with one renderer."""
     world = SimWorld(0.01, renderer)
@@ -97,7 +114,10 @@ def measure(renderer: str, frames: int, camera: PinholeCamera, rig_params: Stati
         image = world.render(camera, pose, NEAR, FAR)
         if image.shape != (HEIGHT, WIDTH, 3) or image.std() == 0:
             raise RuntimeError(f"SimWorld.render gave a blank or misshapen image {image.shape}")
-        return timed_fps({"ours": lambda: world.render(camera, pose, NEAR, FAR), "bare": bare.render}, frames)
+        functions = {"ours": lambda: world.render(camera, pose, NEAR, FAR), "bare": bare.render}
+        if renderer == "egl" and world.shadow_pass_kept is None:
+            functions["with_pass"] = with_shadow_pass(lambda: world.render(camera, pose, NEAR, FAR))
+        return timed_fps(functions, frames)
     finally:
         bare.close()
         world.close()
@@ -112,7 +132,8 @@ def main(argv: list[str] | None = None) -> None:
 
     camera = PinholeCamera.from_vertical_fov(WIDTH, HEIGHT, VFOV_DEG)
     print(f"sim camera: {WIDTH}x{HEIGHT}, {args.frames} frames each, blob scene vs empty world", flush=True)
-    print(f"  {'renderer':<10}{'SimWorld fps':>13}{'bare fps':>10}{'ours/bare':>11}   target >= {TARGET_FPS:g} Hz")
+    print(f"  {'renderer':<10}{'SimWorld fps':>13}{'bare fps':>10}{'ours/bare':>11}{'with pass':>11}{'pass/ours':>11}"
+          f"   target >= {TARGET_FPS:g} Hz")
     for renderer in ("egl", "tiny"):
         try:
             with c_stdout_silenced():
@@ -123,8 +144,10 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {renderer:<10}skipped: {exc}")
             continue
         verdict = "met" if fps["ours"] >= TARGET_FPS else "MISSED"
-        print(f"  {renderer:<10}{fps['ours']:>13.1f}{fps['bare']:>10.1f}{fps['ours'] / fps['bare']:>11.2f}   {verdict}",
-              flush=True)
+        passed = (f"{fps['with_pass']:>11.1f}{fps['ours'] / fps['with_pass']:>11.2f}" if "with_pass" in fps
+                  else f"{'-':>11}{'-':>11}")
+        print(f"  {renderer:<10}{fps['ours']:>13.1f}{fps['bare']:>10.1f}{fps['ours'] / fps['bare']:>11.2f}{passed}"
+              f"   {verdict}", flush=True)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ import pybullet_data
 
 from vs_common.camera_model import PinholeCamera
 from vs_common.transforms import invert
+from vs_sim.egl_shadow_pass import disable_shadow_pass
 
 # OpenGL looks down -z with y up; the optical frame looks down +z with y down.
 _OPTICAL_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -25,6 +26,8 @@ class SimWorld:
         self.client = pb.connect(pb.DIRECT)
         self.time_step = time_step
         self.renderer = "tiny"
+        # why the EGL renderer still makes its shadow-map pass (vs_sim.egl_shadow_pass), None if it does not
+        self.shadow_pass_kept: str | None = None
         if renderer in ("auto", "egl"):
             self.renderer = "egl" if self._load_egl() else "tiny"
             if renderer == "egl" and self.renderer != "egl":
@@ -45,7 +48,10 @@ class SimWorld:
             plugin = pb.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=self.client)
         except pb.error:
             return False
-        return plugin >= 0
+        if plugin < 0:
+            return False
+        self.shadow_pass_kept = disable_shadow_pass(loader.get_filename())
+        return True
 
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self.client)
