@@ -150,7 +150,7 @@ def graph_reports(bag: Path) -> tuple[float, float]:
             values[status.name] = {kv.key: kv.value for kv in status.values}
     detector = next(v for name, v in values.items() if name.startswith("blob_detector"))
     sim = next(v for name, v in values.items() if name.startswith("sim"))
-    return float(detector["mean_ms"]), float(sim["real_time_factor"])
+    return float(detector["mean_ms"]), float(sim["real_time_factor_run"])
 
 
 def main(argv: list[str] | None = None) -> None:

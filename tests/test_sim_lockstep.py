@@ -261,6 +261,12 @@ def test_after_a_time_out_time_runs_free_so_the_watchdog_fires_then_lockstep_res
         assert ctl.sim_status["lockstep"] == FREE_RUNNING and ctl.sim_status["lockstep_timeouts"] == "1", \
             ctl.sim_status
         assert "free running" in ctl.sim_status["message"]
+        # the achieved real-time factor on /diagnostics, over its last period and since time first ran
+        status = ctl.sim_status
+        assert 0.15 < float(status["real_time_factor"]) < 5.0 and status["real_time_factor_asked"] == "1", status
+        assert 0.0 < float(status["real_time_factor_run"]) < 5.0, status
+        assert 0.0 < float(status["frame_ms"]) < 1000.0, status
+        assert status["shadow_pass"] == ("off" if status["renderer"] == "egl" else "n/a"), status
         print(f"watchdog {waited:.2f} s of wall time after the last answer; free running at {rate:.2f} x real time")
 
         # the controller is back: the first frame answered on both topics brings lockstep back

@@ -165,7 +165,11 @@ class SimNode(Node):
         self.last_wall = self.last_clock_wall = time.monotonic()
         self.create_timer(p["time_step"] / rtf if rtf > 0 else 1e-3, self._tick)
         self.create_timer(1.0, self._report)
-        self.wall_start = time.monotonic()
+        # the achieved real-time factor: since simulated time first ran, and over the last report period,
+        # with the wall time spent making frames (render and publish), to show where the time goes
+        self.run_start_wall: float | None = None
+        self.window = (time.monotonic(), 0.0, 0.0, 0)  # wall, sim time, frame work (s), frames at its start
+        self.frame_work = 0.0
         self.get_logger().info(
             f"scene {scene}, renderer {self.world.renderer}, camera {self.camera.width}x{self.camera.height} "
             f"every {p['camera.period']} s, lockstep on {self.lockstep or 'nothing'}")
@@ -319,6 +323,8 @@ class SimNode(Node):
         # real-time pacing by a budget of simulated time, so slow frames are caught up, not lost
         self.budget = self.budget + elapsed * rate if rate > 0 else dt * self.steps_per_frame
         self.budget = min(self.budget, dt * self.steps_per_frame)
+        if self.run_start_wall is None and self.budget >= dt * (1 - 1e-9):
+            self.run_start_wall = now
         while self.budget >= dt * (1 - 1e-9):
             self.budget -= dt
             if self.robot is not None:
@@ -337,7 +343,9 @@ class SimNode(Node):
             if self.cell is not None or self.arm is not None:
                 self._publish_arm(stamp)
             if self.step_count % self.steps_per_frame == 0:
+                started = time.perf_counter()
                 self._publish_frame(stamp)
+                self.frame_work += time.perf_counter() - started
                 if gate is not None and gate.blocked(time.monotonic()):
                     break
 
@@ -455,11 +463,23 @@ class SimNode(Node):
         self.frames += 1
 
     def _report(self) -> None:
-        wall = time.monotonic() - self.wall_start
-        rtf = self.world.time / wall if wall > 0 else 0.0
+        now = time.monotonic()
+        wall0, sim0, work0, frames0 = self.window
+        self.window = (now, self.world.time, self.frame_work, self.frames)
+        wall, frames = now - wall0, self.frames - frames0
+        run = now - self.run_start_wall if self.run_start_wall is not None else 0.0
         gate = self.gate
-        values = {"sim_time": f"{self.world.time:.3f}", "frames": self.frames, "real_time_factor": f"{rtf:.2f}",
-                  "renderer": self.world.renderer, "lockstep": "off" if gate is None else gate.state,
+        values = {"sim_time": f"{self.world.time:.3f}", "frames": self.frames,
+                  # simulated s per wall s over the last period, and since simulated time first ran
+                  "real_time_factor": f"{(self.world.time - sim0) / wall:.3f}",
+                  "real_time_factor_run": f"{self.world.time / run:.3f}" if run > 0 else "0.000",
+                  "real_time_factor_asked": f"{self.p['real_time_factor']:g}",
+                  # wall ms per camera frame spent rendering and publishing it (the rest: physics, waiting)
+                  "frame_ms": f"{1000 * (self.frame_work - work0) / frames:.1f}" if frames else "",
+                  "renderer": self.world.renderer,
+                  "shadow_pass": ("n/a" if self.world.renderer != "egl" else
+                                  "kept: " + self.world.shadow_pass_kept if self.world.shadow_pass_kept else "off"),
+                  "lockstep": "off" if gate is None else gate.state,
                   "lockstep_timeouts": 0 if gate is None else gate.timeouts}
         # a time-out leaves a WARN behind: the run no longer is reproducible, even once back in lockstep
         level, message = OK, "running"
