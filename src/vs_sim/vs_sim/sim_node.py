@@ -39,7 +39,6 @@ from __future__ import annotations
 import math
 import time
 
-import cv2
 import numpy as np
 
 from vs_common.camera_model import PinholeCamera, camera_info_msg
@@ -55,6 +54,7 @@ from vs_common.transforms import invert, quaternion, transform_points, transform
 from vs_control.marco_kinematics import MarcoKinematics, MarcoParams
 from vs_control.robot_description import RIG_FRAME, rig_camera_frame
 from vs_sim import nxc100_scene as nxc
+from vs_sim.camera_noise import SensorNoise
 from vs_sim.hp3jc_model import JOINT_NAMES
 from vs_sim.lockstep import FREE_RUNNING, LockstepGate
 from vs_sim.pioneer import PioneerSim, PioneerSimParams
@@ -105,7 +105,7 @@ class SimNode(Node):
         self.world = SimWorld(p["time_step"], p["renderer"], ground=scene != "nxc100")
         self.camera = PinholeCamera(p["camera.width"], p["camera.height"], p["camera.fx"], p["camera.fy"],
                                     p["camera.cx"], p["camera.cy"])
-        cv2.setRNGSeed(p["seed"])
+        self.noise = SensorNoise(p["camera.noise_std"], p["seed"])
         self.target = self.rig = self.robot = self.cell = self.arm = None
         if scene in ("blobs", "marco"):
             self.target = BlobTarget(self.world, BlobTargetParams(
@@ -385,12 +385,7 @@ class SimNode(Node):
         """A rendered frame as the camera delivers it: grey in a blackout, with sensor noise if asked for."""
         if self.blackout:
             rgb = np.full_like(rgb, 128)
-        if self.p["camera.noise_std"] > 0:
-            # OpenCV's generator (seeded at start) is ~5x faster than numpy's for a whole frame
-            noise = np.empty(rgb.shape, np.int16)
-            cv2.randn(noise, 0.0, self.p["camera.noise_std"])
-            rgb = np.clip(rgb + noise, 0, 255).astype(np.uint8)
-        return rgb
+        return self.noise.apply(rgb)
 
     def _await_answers(self, stamp) -> None:
         """Lockstep: simulated time stops until every lockstep topic has answered the frame of ``stamp``
