@@ -1,6 +1,6 @@
 """Time to a zero commanded velocity after SIGSTOP / SIGKILL of a graph's controller, detector or simulator.
 
-For each graph (config/graphs/marco_sim.yaml, config/graphs/stereo_ibvs_sim.yaml with its PA-10, at their
+For each graph (config/launch/marco_sim.launch.yaml, config/launch/stereo_ibvs_sim.launch.yaml with its PA-10, at their
 own real-time factor 1.0 and lockstep time-out 5 s) and each victim, a fresh graph in a process of its
 own, in a private domain, takes SIGSTOP of the victim while the robot moves (SIGCONT once the driver's
 output is zero, and the loop must move the robot again), then SIGKILL of it. The figure is the time from
@@ -39,7 +39,7 @@ def run_one(graph: str, victim: str, workdir: Path) -> list[dict]:
     from vs_tools.graph_faults import GRAPHS, FaultRun
 
     out = []
-    with graph_run(GRAPHS[graph].graph, None, workdir / "launch.log", {}, max_duration=600.0) as (launcher, node):
+    with graph_run(GRAPHS[graph].scenario, None, workdir / "launch.log", {}, max_duration=600.0) as (launcher, node):
         run = FaultRun(graph, launcher, node)
         for sig in ("SIGSTOP", "SIGKILL"):
             r = run.fault(victim, sig, SLACK_S)

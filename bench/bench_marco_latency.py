@@ -1,6 +1,6 @@
 """MARCO camera-to-command latency through the graph's processes, against the chain's own compute.
 
-The graph of config/graphs/marco_sim.yaml (sim, blob_detector, marco_kinematics with the composite
+The graph of config/launch/marco_sim.launch.yaml (sim, blob_detector, marco_kinematics with the composite
 law, pioneer_driver, and a recorder) runs at real_time_factor 1.0 in a private domain, launched
 in-process by vs_tools.demo.graph_run. The sim publishes camera/image_raw (768x576 rgb8) stamped
 with sim time t; the detector answers with features stamped t, the controller with cmd_vel stamped
@@ -72,7 +72,7 @@ def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]
         return callback
 
     bag = workdir / "bag"
-    with graph_run("marco_sim.yaml", bag, workdir / "launch.log", {"real_time_factor": "1.0"},
+    with graph_run("marco_sim", bag, workdir / "launch.log", {"real_time_factor": "1.0"},
                    max_duration=4 * seconds + 120) as (launcher, node):
         node.create_subscription(Image, f"{NS}/camera/image_raw", note("image"),
                                  QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))

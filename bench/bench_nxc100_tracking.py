@@ -29,7 +29,7 @@ def run(calibration: Path, work: Path, ball: str, speed: float, seconds: float, 
 
     bag = work / f"bag_{ball}_{speed}"
     args = {"calibration": str(calibration), "ball": ball, "speed": str(speed)}
-    with graph_run("nxc100_sim.yaml", bag, work / f"{ball}_{speed}.log", args, topics=NXC100_TOPICS) as (_, node):
+    with graph_run("nxc100_sim", bag, work / f"{ball}_{speed}.log", args, topics=NXC100_TOPICS) as (_, node):
         wait_sim_time(node, seconds, timeout=10 * seconds)
     balls = {stamp_ns(m): np.array([m.point.x, m.point.y, m.point.z]) for _, m in read_topic(bag, "/nxc100/ground_truth/ball")}
     err = [(stamp_ns(m) / 1e9, np.linalg.norm(np.array([m.point.x, m.point.y, m.point.z]) - balls[stamp_ns(m)] - GOAL_OFFSET))

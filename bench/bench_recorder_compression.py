@@ -1,6 +1,6 @@
 """What zstd chunk compression saves a MARCO recording, and what it costs the recorder.
 
-Two `vs record -a --use-sim-time` processes record the same run of config/graphs/marco_sim.yaml (sim,
+Two `vs record -a --use-sim-time` processes record the same run of config/launch/marco_sim.launch.yaml (sim,
 blob detector, composite law, Pioneer driver; real_time_factor 1.0) side by side in a private domain:
 
 * **plain** (the baseline): uncompressed MCAP chunks, the recorder's default;
@@ -119,7 +119,7 @@ def run(seconds: float, workdir: Path) -> list[Recording]:
             if not rec.ready.wait(60):
                 raise RuntimeError(f"recorder {rec.result.preset} did not start:\n" + "\n".join(rec.lines))
             rec.start_counting()
-        with graph_run("marco_sim.yaml", None, workdir / "launch.log", {"real_time_factor": "1.0"},
+        with graph_run("marco_sim", None, workdir / "launch.log", {"real_time_factor": "1.0"},
                        max_duration=6 * seconds + 120) as (launcher, node):
             wait_sim_time(node, seconds, timeout=6 * seconds + 90)
         # the graph has stopped: what was sent has arrived once the recorders have nothing more to take

@@ -1,6 +1,6 @@
 """How long the Pioneer driver takes to stop the simulated robot after MARCO's controller is killed.
 
-The graph of config/graphs/marco_sim.yaml (sim, blob_detector, marco_kinematics with the composite
+The graph of config/launch/marco_sim.launch.yaml (sim, blob_detector, marco_kinematics with the composite
 law, pioneer_driver; separate processes, no recorder) runs at real_time_factor 1.0 from its default
 start (x = -0.35 m) in a private domain, with a node of ours beside it that follows /clock and
 /marco/sim/cmd_vel (what the driver sends the simulated base). At 1.8 s of simulated time, with the
@@ -70,13 +70,14 @@ def run_case(timeout: float | None, workdir: Path, kill_at: float = KILL_AT) -> 
                       ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     from vs_runtime.interfaces import Clock, TwistStamped
     from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, init, spin_once, try_shutdown
-    from vs_tools.demo import GRAPHS
-    from vs_tools.launcher import Launcher, load_graph
+    from vs_common.config_files import launch_file
+    from vs_tools.launch_file import load_launch_file
+    from vs_tools.launcher import Launcher
 
     arguments = {"real_time_factor": "1.0", "x": START_X}
     if timeout is not None:
         arguments["lockstep_timeout"] = str(timeout)
-    specs = load_graph(GRAPHS / "marco_sim.yaml", arguments)
+    specs = load_launch_file(launch_file("marco_sim"), arguments)
     for spec in specs:
         if spec.name == "sim" and timeout is None:
             spec.params["lockstep.topics"] = [""]  # the simulator's own default: no lockstep

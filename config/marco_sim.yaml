@@ -16,7 +16,7 @@
     target.spacing: 0.2
     target.disc_radius: 0.025
     target.board_size: 0.4
-    # the initial pose (robot.x, .y, .theta, .pan, .tilt) is an argument of config/graphs/marco_sim.yaml
+    # the initial pose (robot.x, .y, .theta, .pan, .tilt) is an argument of config/launch/marco_sim.launch.yaml
     lockstep.topics: ["sim/cmd_vel:geometry_msgs/msg/TwistStamped", "sim/pan_tilt/cmd:sensor_msgs/msg/JointState"]
     # long enough that a loaded machine's pause (seen: > 1 s on CI) does not let the robot run a frame
     # on an old command; a graph that has died is the watchdog's business, not this wait's

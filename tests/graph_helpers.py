@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-GRAPHS = ROOT / "config" / "graphs"
+LAUNCH_FILES = ROOT / "config" / "launch"
 
 
 # Domains in turn from a random start: no two tests of one run share a domain (a graph of an earlier

@@ -13,13 +13,13 @@ NS = "/marco"
 
 @contextmanager
 def marco_graph(tmp_path: Path, monkeypatch, duration: float, node_env: dict | None = None, **arguments):
-    """config/graphs/marco_sim.yaml as fast as lockstep allows, recorded to tmp_path/bag (all but the images:
+    """config/launch/marco_sim.launch.yaml as fast as lockstep allows, recorded to tmp_path/bag (all but the images:
     the recorder's copy of each was much of the graph's cost), in its own domain."""
     for key, value in private_env().items():
         monkeypatch.setenv(key, value)
     args = {"real_time_factor": "0.0", **{k: str(v) for k, v in arguments.items()}}
     bag = tmp_path / "bag"
-    with graph_run("marco_sim.yaml", bag, tmp_path / "launch.log", args, max_duration=duration,
+    with graph_run("marco_sim", bag, tmp_path / "launch.log", args, max_duration=duration,
                    topics=servo_log_topics(NS), node_env=node_env) as (launcher, node):
         yield launcher, node, bag
 

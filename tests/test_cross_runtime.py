@@ -117,7 +117,7 @@ def test_images_tf_diagnostics_and_e_stop_cross_between_the_runtimes(monkeypatch
 
         def driver_e_stops() -> int:
             stops = [_values(m).get("e_stops") for m in seen[(other, "diag")]
-                     if any("pioneer" in s.name for s in m.status)]
+                     if any("pioneer" in s.name for s in m.status) and "e_stops" in _values(m)]
             return int(stops[-1]) if stops else -1
 
         hand.spin_until(lambda: driver_e_stops() == 0, 15.0, "the driver reports, not stopped")

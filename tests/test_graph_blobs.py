@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from graph_helpers import GRAPHS, OutputWatcher, private_env, vs_command
+from graph_helpers import LAUNCH_FILES, OutputWatcher, private_env, vs_command
 
 pytestmark = pytest.mark.graph
 
@@ -23,7 +23,7 @@ def test_features_match_ground_truth(tmp_path, monkeypatch):
         monkeypatch.setenv(key, value)
     bag = tmp_path / "bag"
     # 4 s of the graph's own time (100 frames), however long the start takes on a loaded machine
-    with graph_run("blobs_sim.yaml", bag, tmp_path / "launch.log", max_duration=120) as (launcher, node):
+    with graph_run("blobs_sim", bag, tmp_path / "launch.log", max_duration=120) as (launcher, node):
         wait_sim_time(node, 4.0, timeout=90)
     assert launcher.exit_code == 0 and not launcher.failed, launcher.log_text[-3000:]
     features = read_topic(bag, "/marco/features")
@@ -42,7 +42,7 @@ def test_features_match_ground_truth(tmp_path, monkeypatch):
 
 def test_killing_the_detector_stops_the_graph_and_reports_it():
     env = private_env()
-    proc = subprocess.Popen(vs_command("launch", str(GRAPHS / "blobs_sim.yaml")), stdout=subprocess.PIPE,
+    proc = subprocess.Popen(vs_command("launch", str(LAUNCH_FILES / "blobs_sim.launch.yaml")), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, env=env)
     watch = OutputWatcher(proc)
     try:
@@ -68,9 +68,9 @@ def test_killing_the_detector_stops_the_graph_and_reports_it():
     assert "failed: marco/blob_detector" in text, text
 
 
-def test_bad_graph_file_is_refused_with_its_problem(tmp_path):
-    graph = tmp_path / "bad.yaml"
-    graph.write_text("nodes:\n  - {package: vs_sim, executable: no_such_node}\n")
+def test_bad_launch_file_is_refused_with_its_problem(tmp_path):
+    graph = tmp_path / "bad.launch.yaml"
+    graph.write_text("launch:\n  - node: {pkg: vs_sim, exec: no_such_node}\n")
     out = subprocess.run(vs_command("launch", str(graph)), capture_output=True, text=True, env=private_env(),
                          timeout=60)
     assert out.returncode == 2

@@ -1,6 +1,6 @@
 """Process faults in the MARCO and the stereo IBVS graphs: the driver stops the robot, and moves it again on fresh data only.
 
-Each graph runs once (config/graphs/marco_sim.yaml, config/graphs/stereo_ibvs_sim.yaml with the
+Each graph runs once (config/launch/marco_sim.launch.yaml, config/launch/stereo_ibvs_sim.launch.yaml with the
 PA-10, as `vs launch` runs them, as fast as lockstep allows) and takes, in turn, SIGSTOP of its
 controller, of a detector and of the simulator (each then SIGCONT), and last a SIGKILL. After each
 fault every command the driver sends the simulated robot must be zero within the bound the graph's
@@ -37,7 +37,7 @@ def test_stopped_and_killed_nodes_stop_the_robot_within_the_bound_and_stale_fram
     for key, value in private_env().items():
         monkeypatch.setenv(key, value)
     case = GRAPHS[name]
-    with graph_run(case.graph, None, tmp_path / "launch.log", {"real_time_factor": "0.0"},
+    with graph_run(case.scenario, None, tmp_path / "launch.log", {"real_time_factor": "0.0"},
                    max_duration=240.0) as (launcher, node):
         run = FaultRun(name, launcher, node)
         for victim, sig in SEQUENCES[name]:

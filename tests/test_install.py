@@ -99,6 +99,7 @@ vs calibrate stereo --help | head -n 1
 vs report no_bag -o report || echo "report exit $?"
 python3 -c 'import vs_tools; print(vs_tools.__file__)'
 python3 -c 'from vs_common.config_files import config_dir; print(config_dir())'
+python3 -c 'from vs_tools.launch_file import find_launch_file as f; print(f("vs_common", "marco_sim.launch.yaml"))'
 """
 
 
@@ -120,7 +121,7 @@ def test_a_colcon_build_puts_vs_on_the_path_and_the_config_files_in_the_ament_in
     out = subprocess.run(["bash", "-c", USER_SHELL], cwd=tmp_path, capture_output=True, text=True, env=env,
                          timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
-    vs, calibrate, stereo, report, module, config = out.stdout.splitlines()
+    vs, calibrate, stereo, report, module, config, launched = out.stdout.splitlines()
     assert vs == str(install / "vs_tools" / "bin" / "vs")
     assert calibrate.startswith("usage: vs calibrate camera-to-base"), calibrate
     assert stereo.startswith("usage: vs calibrate stereo"), stereo
@@ -131,8 +132,10 @@ def test_a_colcon_build_puts_vs_on_the_path_and_the_config_files_in_the_ament_in
     source = ROOT / "config"
     shipped = sorted(p.relative_to(config) for p in Path(config).rglob("*.yaml"))
     assert shipped == sorted(p.relative_to(source) for p in source.rglob("*.yaml"))
-    graph = Path("graphs") / "nxc100_sim.yaml"
-    assert (Path(config) / graph).read_bytes() == (source / graph).read_bytes()
+    launch = Path("launch") / "marco_sim.launch.yaml"
+    assert (Path(config) / launch).read_bytes() == (source / launch).read_bytes()
+    # `ros2 launch vs_common marco_sim.launch.yaml` and `vs launch` with the same words find that one file
+    assert launched == str(Path(config) / launch), out.stderr
     # ros2 run's layout: each package in the index, each node executable in lib/PACKAGE
     for pkg in PACKAGES:
         assert (install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg).exists(), pkg

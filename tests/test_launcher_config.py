@@ -1,4 +1,5 @@
-"""Graph files: what load_graph starts, and refusals that name the file and the problem."""
+"""Launch files (ROS 2's YAML format): what load_launch_file starts, and refusals that name the file and the
+problem."""
 from __future__ import annotations
 
 import json
@@ -9,26 +10,28 @@ from pathlib import Path
 
 import pytest
 
-from vs_tools.launcher import GraphError, NodeSpec, load_graph, parse_launch_arguments, write_inline_params
+from vs_common.config_files import package_share
+from vs_tools.launch_file import LaunchFileError, load_launch_file, parse_launch_arguments
+from vs_tools.launcher import NodeSpec, write_inline_params
 from vs_runtime.rosargs import load_params_file, node_param_overrides, parse_ros_args
 
 ROOT = Path(__file__).resolve().parent.parent
-REAL_GRAPH = ROOT / "config" / "graphs" / "blobs_sim.yaml"
+LAUNCH_FILES = ROOT / "config" / "launch"
 
 
-def graph(tmp_path: Path, text: str, name: str = "graph.yaml") -> Path:
-    path = tmp_path / "graphs" / name
+def graph(tmp_path: Path, text: str, name: str = "test.launch.yaml") -> Path:
+    path = tmp_path / "launch" / name
     path.parent.mkdir(exist_ok=True)
     path.write_text(textwrap.dedent(text))
     return path
 
 
 def refused(path: Path, arguments=None) -> str:
-    with pytest.raises(GraphError) as info:
-        load_graph(path, arguments)
+    with pytest.raises(LaunchFileError) as info:
+        load_launch_file(path, arguments)
     text = str(info.value)
     assert str(path) in text, f"the error does not name the file: {text}"
-    return text.replace(str(path), "<graph>")  # what is left is the problem
+    return text.replace(str(path), "<file>")  # what is left is the problem
 
 
 @pytest.fixture
@@ -38,10 +41,10 @@ def params(tmp_path):
     return tmp_path
 
 
-# -- the real graph ---------------------------------------------------------------------------------
+# -- the real file ----------------------------------------------------------------------------------
 
-def test_the_blobs_sim_graph_loads():
-    specs = load_graph(REAL_GRAPH)
+def test_the_blobs_sim_launch_file_loads():
+    specs = load_launch_file(LAUNCH_FILES / "blobs_sim.launch.yaml")
     assert [(s.package, s.executable, s.name, s.namespace) for s in specs] == [
         ("vs_sim", "sim", "sim", "/marco"), ("vs_perception", "blob_detector", "blob_detector", "/marco")]
     for spec in specs:
@@ -54,59 +57,68 @@ def test_the_blobs_sim_graph_loads():
     assert sim != det
 
 
-# -- a good graph -----------------------------------------------------------------------------------
+# -- a good file ------------------------------------------------------------------------------------
 
 GOOD = """\
-description: test graph
-namespace: /robot
-arguments: {driver: sim, rate: "30"}
-parameters: [../common.yaml]
-nodes:
-  - package: vs_sim
-    executable: sim
-    name: sim
-    parameters: [../sim.yaml, {camera.rate: "$(arg rate)", lockstep.topic: features, label: "true"}]
-    remappings: {image: "camera/$(arg driver)/image"}
-    when: {driver: sim}
-  - package: vs_perception
-    executable: blob_detector
-    name: det
-    namespace: /$(arg driver)_ns
-    required: false
-    arguments: ["--log-level", "$(arg driver)"]
-  - package: vs_perception
-    executable: blob_detector
-    when: {driver: hardware}
+launch:
+  - arg: {name: driver, default: sim, choice: [{value: sim}, {value: hardware}]}
+  - arg: {name: rate, default: "30", description: camera rate}
+  - let: {name: cam, value: camera/$(var driver)}
+  - group:
+      children:
+        - push-ros-namespace: {namespace: robot}
+        - set_parameters_from_file: {filename: $(dirname)/../common.yaml}
+        - node:
+            pkg: vs_sim
+            exec: sim
+            name: sim
+            if: $(equals $(var driver) sim)
+            on_exit: shutdown
+            output: screen
+            param:
+              - {from: $(dirname)/../sim.yaml}
+              - {name: camera.rate, value: $(var rate)}
+              - {name: lockstep.topic, value: features}
+              - {name: label, value: "true"}
+              - {name: robot, param: [{name: x, value: 0.5}, {name: pose, value: [1.0, 2.0]}]}
+            remap: [{from: image, to: $(var cam)/image}]
+            env: [{name: VS_RUNTIME, value: dds}]
+        - node: {pkg: vs_perception, exec: blob_detector, name: det, namespace: /$(var driver)_ns,
+                 ros_args: --log-level $(var driver)}
+        - node: {pkg: vs_perception, exec: blob_detector, unless: $(not-equals $(var driver) hardware),
+                 on_exit: shutdown}
 """
 
 
-def test_a_graph_gives_its_nodes_with_defaults_substituted(params):
+def test_a_launch_file_gives_its_nodes_with_defaults_substituted(params):
     path = graph(params, GOOD)
-    sim, det = load_graph(path)
+    sim, det = load_launch_file(path)
     assert sim == NodeSpec("vs_sim", "sim", "sim", "/robot",
                            [str(params / "common.yaml"), str(params / "sim.yaml")],
-                           # a value from $(arg) is typed by YAML, as launch_ros does; a literal string stays one
-                           {"camera.rate": 30, "lockstep.topic": "features", "label": "true"},
-                           {"image": "camera/sim/image"}, True, [])
+                           # a string value is typed by YAML once substituted, as launch_ros does
+                           {"camera.rate": 30, "lockstep.topic": "features", "label": True, "robot.x": 0.5,
+                            "robot.pose": [1.0, 2.0]},
+                           {"image": "camera/sim/image"}, True, [], env={"VS_RUNTIME": "dds"})
+    # a node without on_exit: shutdown may end alone, as under ros2 launch; an absolute namespace stays
     assert (det.name, det.namespace, det.required) == ("det", "/sim_ns", False)
     assert det.param_files == [str(params / "common.yaml")]
     assert det.extra_args == ["--log-level", "sim"]
 
 
-def test_launch_arguments_override_defaults_and_select_nodes_with_when(params):
+def test_launch_arguments_override_defaults_and_select_nodes_with_if_and_unless(params):
     path = graph(params, GOOD)
-    specs = load_graph(path, parse_launch_arguments(["driver:=hardware", "rate:=60"]))
+    specs = load_launch_file(path, parse_launch_arguments(["driver:=hardware", "rate:=60"]))
     # the sim node is left out; the unnamed detector is named after its executable
     assert [(s.name, s.namespace) for s in specs] == [("det", "/hardware_ns"), ("blob_detector", "/robot")]
 
 
 def test_the_command_line_of_a_node_is_ros_2s(params):
     path = graph(params, GOOD)
-    sim = load_graph(path)[0]
+    sim = load_launch_file(path)[0]
     inline = write_inline_params(sim, params)
     parsed = parse_ros_args(["prog", *sim.ros_args(inline)])
     assert parsed.node_name == "sim" and parsed.namespace == "/robot"
-    # the inline mapping comes after the files, under the node's own name
+    # the inline values come after the files, under the node's own name
     assert parsed.params_files == [str(params / "common.yaml"), str(params / "sim.yaml"), inline]
     assert load_params_file(inline, "/robot/sim") == sim.params and load_params_file(inline, "/other/sim") == {}
     assert [(r.match, r.replacement, r.node) for r in parsed.remaps] == [("image", "camera/sim/image", None)]
@@ -115,26 +127,62 @@ def test_the_command_line_of_a_node_is_ros_2s(params):
 
 def test_launch_arguments_need_name_colon_equals_value():
     assert parse_launch_arguments(["a:=1", "b:=x:=y"]) == {"a": "1", "b": "x:=y"}
-    with pytest.raises(GraphError, match="'driver=sim'.*name:=value"):
+    with pytest.raises(LaunchFileError, match="'driver=sim'.*name:=value"):
         parse_launch_arguments(["driver=sim"])
+
+
+def test_substitutions_and_conditions_as_ros_2_launch_reads_them(tmp_path, monkeypatch):
+    monkeypatch.setenv("VS_TEST_ROBOT", "r2")
+    path = graph(tmp_path, """\
+        launch:
+          - arg: {name: a, default: "1.0"}
+          - let: {name: b, value: "$(eval '$(var a) * 2')"}
+          - node: {pkg: vs_sim, exec: sim, namespace: $(env VS_TEST_ROBOT)/$(env VS_TEST_NONE x),
+                   if: "$(all $(equals $(var a) 1) $(or false $(equals $(var b) 2.0)) $(not false))",
+                   param: [{name: where, value: $(find-pkg-share vs_common)}, {name: b, value: $(var b)}]}
+          - node: {pkg: vs_sim, exec: sim, name: never, if: $(and true $(equals $(var a) 2))}
+          - group: {scoped: false, children: [{push-ros-namespace: {namespace: /outer}}]}
+          - group: {if: "false", children: [{node: {pkg: vs_sim, exec: sim, name: skipped}}]}
+          - node: {pkg: vs_sim, exec: sim, name: after, param: [{name: quoted, value: 'x \\$(var a) y'}]}
+        """)
+    first, after = load_launch_file(path)
+    assert first.namespace == "/r2/x" and first.params == {"where": str(package_share("vs_common")), "b": 2.0}
+    # an unscoped group's namespace lasts after it; an escaped $ is text
+    assert (after.namespace, after.params) == ("/outer", {"quoted": "x $(var a) y"})
+
+
+def test_an_included_file_gets_its_arguments_and_the_namespace_around_it(tmp_path):
+    graph(tmp_path, """\
+        launch:
+          - arg: {name: who, default: nobody}
+          - node: {pkg: vs_sim, exec: sim, name: $(var who)}
+        """, "inner.launch.yaml")
+    path = graph(tmp_path, """\
+        launch:
+          - group:
+              - push_ros_namespace: {namespace: ns}
+              - include: {file: $(dirname)/inner.launch.yaml, arg: [{name: who, value: alice}]}
+          - include: {file: $(dirname)/inner.launch.yaml}
+        """)
+    assert [(s.namespace, s.name) for s in load_launch_file(path)] == [("/ns", "alice"), ("/", "nobody")]
 
 
 def test_nodes_of_the_same_name_in_different_namespaces_are_fine(tmp_path):
     path = graph(tmp_path, """\
-        nodes:
-          - {package: vs_sim, executable: sim, namespace: /a}
-          - {package: vs_sim, executable: sim, namespace: /b}
+        launch:
+          - node: {pkg: vs_sim, exec: sim, namespace: /a}
+          - node: {pkg: vs_sim, exec: sim, namespace: /b}
         """)
-    assert [s.namespace for s in load_graph(path)] == ["/a", "/b"]
+    assert [s.namespace for s in load_launch_file(path)] == ["/a", "/b"]
 
 
 def test_nodes_of_the_same_name_in_different_namespaces_get_a_parameter_file_each(tmp_path):
     path = graph(tmp_path, """\
-        nodes:
-          - {package: vs_sim, executable: sim, namespace: /a, parameters: [{seed: 1}]}
-          - {package: vs_sim, executable: sim, namespace: /b, parameters: [{seed: 2}]}
+        launch:
+          - node: {pkg: vs_sim, exec: sim, namespace: /a, param: [{name: seed, value: 1}]}
+          - node: {pkg: vs_sim, exec: sim, namespace: /b, param: [{name: seed, value: 2}]}
         """)
-    a, b = (write_inline_params(spec, tmp_path) for spec in load_graph(path))
+    a, b = (write_inline_params(spec, tmp_path) for spec in load_launch_file(path))
     assert a != b  # one file would be the last node's, read by the first one if it starts late
     assert (load_params_file(a, "/a/sim"), load_params_file(b, "/b/sim")) == ({"seed": 1}, {"seed": 2})
 
@@ -146,7 +194,7 @@ MARCO_SIM_EXPECTED = {"lockstep.timeout": 2.0, "real_time_factor": 0.5, "use_sim
 
 
 def _marco_sim_command_line(tmp_path) -> list[str]:
-    specs = load_graph(ROOT / "config" / "graphs" / "marco_sim.yaml", parse_launch_arguments(MARCO_ARGS))
+    specs = load_launch_file(LAUNCH_FILES / "marco_sim.launch.yaml", parse_launch_arguments(MARCO_ARGS))
     sim = next(spec for spec in specs if spec.name == "sim")
     return sim.ros_args(write_inline_params(sim, tmp_path))
 
@@ -173,79 +221,95 @@ def test_rclpy_reads_the_launchers_command_line_the_same_way(tmp_path):
 
 # -- refusals ---------------------------------------------------------------------------------------
 
-def test_a_missing_graph_file(tmp_path):
-    assert "No such file" in refused(tmp_path / "nope.yaml")
+def test_a_missing_launch_file(tmp_path):
+    assert "No such file" in refused(tmp_path / "nope.launch.yaml")
+
+
+NODE = "launch:\n  - node: {pkg: vs_sim, exec: sim"
 
 
 @pytest.mark.parametrize("text, problem", [
-    ("nodes: [\n", "not valid YAML"),
-    ("- just\n- a list\n", "a mapping with a 'nodes' list"),
-    ("namespace: /x\n", "a mapping with a 'nodes' list"),
-    ("nodes: []\n", "'nodes' must be a non-empty list"),
-    ("nodes: {sim: 1}\n", "'nodes' must be a non-empty list"),
-    ("nodes: [sim]\n", "nodes[0] must be a mapping"),
-    ("nodez: []\nnodes: [{package: vs_sim, executable: sim}]\n", "unknown top-level keys ['nodez']"),
-    ("nodes: [{package: vs_sim, executable: sim, remaps: {a: b}}]\n", "nodes[0]: unknown keys ['remaps']"),
-    ("nodes: [{executable: sim}]\n", "nodes[0] has no 'package'"),
-    ("nodes: [{package: vs_sim}]\n", "nodes[0] has no 'executable'"),
-    ("nodes: [{package: vs_simulator, executable: sim}]\n", "unknown package 'vs_simulator'"),
-    ("nodes: [{package: vs_sim, executable: blob_detector}]\n", "package vs_sim has no executable 'blob_detector'"),
-    ("nodes: [{package: vs_sim, executable: sim, remappings: {a: $(arg cam)}}]\n",
-     "uses $(arg cam), which the graph does not declare"),
-    ("namespace: /$(arg robot)\nnodes: [{package: vs_sim, executable: sim}]\n", "uses $(arg robot)"),
-    ("nodes: [{package: vs_sim, executable: sim, when: {driver: sim}}]\n",
-     "'when' names 'driver', which the graph does not declare"),
-    ("nodes:\n  - {package: vs_sim, executable: sim}\n  - {package: vs_sim, executable: sim}\n",
-     "nodes[1]: two nodes named /sim"),
-    ("namespace: /m\nnodes:\n  - {package: vs_sim, executable: sim, name: a}\n"
-     "  - {package: vs_perception, executable: blob_detector, name: a}\n", "nodes[1]: two nodes named /m/a"),
-    ("nodes: [{package: vs_sim, executable: sim, remappings: [a, b]}]\n", "remappings must map from-name to to-name"),
-    ("nodes: [{package: vs_sim, executable: sim, parameters: [3]}]\n", "parameters are file names or mappings, got 3"),
-    ("parameters: [../absent.yaml]\nnodes: [{package: vs_sim, executable: sim}]\n",
-     "parameters: parameter file ../absent.yaml not found"),
-    ("nodes: [{package: vs_sim, executable: sim, parameters: [missing.yaml]}]\n",
-     "nodes[0]: parameter file missing.yaml not found"),
+    ("launch: [\n", "not valid YAML"),
+    ("- just\n- a list\n", "a mapping with one key, 'launch'"),
+    ("nodes: []\n", "a mapping with one key, 'launch'"),
+    ("launch: []\n", "'launch' must be a non-empty list of entities"),
+    ("launch: {node: 1}\n", "'launch' must be a non-empty list of entities"),
+    ("launch: [sim]\n", "launch[0]: an entity is a mapping with one key"),
+    ("launch:\n  - nodes: {pkg: vs_sim, exec: sim}\n", "launch[0]: entity 'nodes' is not one vs launch reads"),
+    (NODE + ", remaps: [{from: a, to: b}]}\n", "launch[0] node: unexpected key(s) ['remaps']"),
+    (NODE + ", respawn: true}\n", "unexpected key(s) ['respawn']"),
+    ("launch:\n  - node: {exec: sim}\n", "launch[0] node: has no 'pkg'"),
+    ("launch:\n  - node: {pkg: vs_sim}\n", "launch[0] node: has no 'exec'"),
+    ("launch:\n  - node: {pkg: vs_simulator, exec: sim}\n", "unknown package 'vs_simulator'"),
+    ("launch:\n  - node: {pkg: vs_sim, exec: blob_detector}\n", "package vs_sim has no executable 'blob_detector'"),
+    (NODE + ", remap: [{from: a, to: $(var cam)}]}\n", "uses $(var cam), which no arg or let before it sets"),
+    (NODE + ", namespace: /$(arg robot)}\n", "substitution $(arg) is not one vs launch reads"),
+    (NODE + ", name: $(var x}\n", "unclosed $(var"),
+    (NODE + ", if: $(equals sim)}\n", "$(equals) takes 2 argument(s)"),
+    (NODE + ", if: maybe}\n", "its 'if' is 'maybe', not one of true, false, 1, 0"),
+    (NODE + ", if: true}\n", "'if' must be str (ros2 launch refuses anything else: quote it), got True"),
+    (NODE + ", if: 'true', unless: 'true'}\n", "has both 'if' and 'unless'"),
+    (NODE + ", namespace: $(env VS_TEST_UNSET_VARIABLE)}\n", "$(env VS_TEST_UNSET_VARIABLE), which is not set"),
+    (NODE + ", name: $(eval 1/0)}\n", "$(eval 1/0): division by zero"),
+    (NODE + "}\n  - node: {pkg: vs_sim, exec: sim}\n", "launch[1] node (sim): two nodes named /sim"),
+    ("launch:\n  - push-ros-namespace: {namespace: m}\n  - node: {pkg: vs_sim, exec: sim, name: a}\n"
+     "  - node: {pkg: vs_perception, exec: blob_detector, name: a}\n", "launch[2] node (a): two nodes named /m/a"),
+    (NODE + ", remap: {a: b}}\n", "'remap' must be a list of mappings"),
+    (NODE + ", remap: [{from: a}]}\n", "has no 'to'"),
+    (NODE + ", param: [3]}\n", "'param' must be a list of mappings"),
+    (NODE + ", param: [{name: a}]}\n", "param 'a': give a value or nested params"),
+    (NODE + ", param: [{name: a, value: {b: 1}}]}\n", "a value is a scalar or a list"),
+    (NODE + ", param: [{name: a, value: 1}, {from: $(dirname)/x.yaml}]}\n", "a parameter file after a parameter value"),
+    (NODE + ", on_exit: restart}\n", "ros2 launch knows only 'shutdown'"),
+    (NODE + ", output: tty}\n", "output is 'tty'"),
+    (NODE + ", name: 7}\n", "'name' must be str"),
+    ("launch:\n  - arg: {name: rate, default: 30}\n", "'default' must be str (ros2 launch refuses anything else: "
+                                                        "quote it)"),
+    ("launch:\n  - arg: {name: rate}\n", "argument 'rate' has no default and was not given"),
+    ("launch:\n  - arg: {name: d, default: x, choice: [{value: a}]}\n", "argument 'd' is 'x', not one of ['a']"),
+    ("launch:\n  - group: {children: 3}\n", "'children' must be a list of entities"),
+    ("launch:\n  - set_parameters_from_file: {filename: $(dirname)/absent.yaml}\n",
+     "launch[0] set_parameters_from_file: parameter file"),
+    (NODE + ", param: [{from: missing.yaml}]}\n", "launch[0] node (sim): parameter file missing.yaml not found"),
+    ("launch:\n  - include: {file: $(dirname)/test.launch.yaml}\n", "includes itself"),
 ])
-def test_bad_graphs_are_refused_naming_the_file_and_the_problem(tmp_path, text, problem):
+def test_bad_launch_files_are_refused_naming_the_file_and_the_problem(tmp_path, text, problem):
     assert problem in refused(graph(tmp_path, text))
 
 
 def test_an_undeclared_launch_argument_is_refused(tmp_path):
-    path = graph(tmp_path, "arguments: {driver: sim}\nnodes: [{package: vs_sim, executable: sim}]\n")
-    assert "no launch argument(s) ['drvier']; this graph takes ['driver']" in refused(path, {"drvier": "hw"})
+    path = graph(tmp_path, "launch:\n  - arg: {name: driver, default: sim}\n  - node: {pkg: vs_sim, exec: sim}\n")
+    assert "no launch argument(s) ['drvier']; this file takes ['driver']" in refused(path, {"drvier": "hw"})
 
 
-def test_a_node_left_out_by_when_is_not_checked_further(tmp_path):
+def test_a_node_left_out_by_its_condition_is_not_checked_further(tmp_path):
     path = graph(tmp_path, """\
-        arguments: {driver: sim}
-        nodes:
-          - {package: vs_sim, executable: sim}
-          - {package: vs_drivers, executable: no_such_driver, when: {driver: hardware}}
+        launch:
+          - arg: {name: driver, default: sim}
+          - node: {pkg: vs_sim, exec: sim}
+          - node: {pkg: vs_drivers, exec: no_such_driver, if: $(equals $(var driver) hardware)}
         """)
-    assert [s.name for s in load_graph(path)] == ["sim"]
+    assert [s.name for s in load_launch_file(path)] == ["sim"]
     assert "no executable 'no_such_driver'" in refused(path, {"driver": "hardware"})
 
 
+def test_an_error_in_an_included_file_names_that_file(tmp_path):
+    inner = graph(tmp_path, "launch:\n  - node: {pkg: vs_sim, exec: nothing}\n", "inner.launch.yaml")
+    outer = graph(tmp_path, "launch:\n  - include: {file: $(dirname)/inner.launch.yaml}\n")
+    with pytest.raises(LaunchFileError, match=f"{inner}: launch\\[0\\] node: package vs_sim has no executable"):
+        load_launch_file(outer)
+
+
 @pytest.mark.parametrize("text", [
-    "nodes: [{package: vs_sim, executable: sim, name: my-sim}]\n",
-    "namespace: /my-robot\nnodes: [{package: vs_sim, executable: sim}]\n",
+    NODE + ", name: my-sim}\n",
+    NODE + ", namespace: /my-robot}\n",
 ])
 def test_an_invalid_node_name_or_namespace_names_the_file(tmp_path, text):
     assert "invalid" in refused(graph(tmp_path, text))
 
 
-def test_arguments_must_be_a_mapping(tmp_path):
-    assert "arguments" in refused(graph(tmp_path, "arguments: [driver]\nnodes: [{package: vs_sim, executable: sim}]\n"))
-
-
-def test_parameters_given_as_one_string_are_refused(params):
-    path = graph(params, "parameters: ../common.yaml\nnodes: [{package: vs_sim, executable: sim}]\n")
-    problem = refused(path)
-    assert "list" in problem.replace(str(params), "") and "not found" not in problem
-
-
 @pytest.mark.graph
-def test_a_nodes_own_parameters_in_the_graph_win_over_its_parameter_files_on_the_running_node(tmp_path):
+def test_a_nodes_own_parameters_in_the_launch_file_win_over_its_parameter_files_on_the_running_node(tmp_path):
     """What the node really holds (asked over its parameter service), not what the command line says."""
     import subprocess
     import time
@@ -254,10 +318,11 @@ def test_a_nodes_own_parameters_in_the_graph_win_over_its_parameter_files_on_the
 
     (tmp_path / "common.yaml").write_text("/**:\n  ros__parameters:\n    blobs.min_area: 11.0\n"
                                           "/**/blob_detector:\n  ros__parameters:\n    blobs.threshold: 100\n")
-    graph = tmp_path / "graph.yaml"
-    graph.write_text("namespace: /over\nparameters: [common.yaml]\nnodes:\n"
-                     "  - {package: vs_perception, executable: blob_detector, name: blob_detector,\n"
-                     "     parameters: [{blobs.threshold: 77}]}\n")
+    graph = tmp_path / "over.launch.yaml"
+    graph.write_text("launch:\n  - push-ros-namespace: {namespace: over}\n"
+                     "  - set_parameters_from_file: {filename: $(dirname)/common.yaml}\n"
+                     "  - node: {pkg: vs_perception, exec: blob_detector, name: blob_detector, on_exit: shutdown,\n"
+                     "           param: [{name: blobs.threshold, value: 77}]}\n")
     env = private_env()
     proc = subprocess.Popen(vs_command("launch", str(graph)), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
     watch = OutputWatcher(proc)

@@ -6,7 +6,8 @@ import sys
 import time
 
 from vs_tools import launcher as launcher_module
-from vs_tools.launcher import Launcher, NodeSpec, load_graph
+from vs_tools.launch_file import load_launch_file
+from vs_tools.launcher import Launcher, NodeSpec
 
 # a stand-in node: says when it is ready, and on SIGINT when it got it and when it leaves
 NODE = """
@@ -53,9 +54,9 @@ def test_a_stop_first_node_is_gone_before_the_others_get_their_sigint(monkeypatc
     assert not launcher.failed
 
 
-def test_graph_files_make_recorders_stop_first(tmp_path):
-    graph = tmp_path / "g.yaml"
-    graph.write_text("nodes:\n  - {package: vs_tools, executable: recorder, name: rec}\n"
-                     "  - {package: vs_perception, executable: blob_detector, name: det}\n")
-    specs = {s.name: s for s in load_graph(graph, {})}
+def test_launch_files_make_recorders_stop_first(tmp_path):
+    graph = tmp_path / "g.launch.yaml"
+    graph.write_text("launch:\n  - node: {pkg: vs_tools, exec: recorder, name: rec}\n"
+                     "  - node: {pkg: vs_perception, exec: blob_detector, name: det}\n")
+    specs = {s.name: s for s in load_launch_file(graph, {})}
     assert specs["rec"].stop_first and not specs["det"].stop_first

@@ -57,7 +57,7 @@ def _track(tmp_path, monkeypatch, calibration, ball: str, seconds: float, node_e
     for key, value in private_env().items():
         monkeypatch.setenv(key, value)
     bag = tmp_path / "bag"
-    with graph_run("nxc100_sim.yaml", bag, tmp_path / "launch.log", {"calibration": str(calibration), "ball": ball},
+    with graph_run("nxc100_sim", bag, tmp_path / "launch.log", {"calibration": str(calibration), "ball": ball},
                    topics=NXC100_TOPICS, node_env=node_env) as (launcher, node):
         wait_sim_time(node, seconds, timeout=10 * seconds)
     assert not launcher.failed, launcher.log_text[-3000:]

@@ -1,7 +1,8 @@
 """Every key of a parameter file is declared by a node that the key's node pattern can reach.
 
-A file reaches the nodes of the graphs that list it (config/graphs/*.yaml; ``$(arg ...)`` in a file name
-stands for any value), every node whether or not its ``when`` holds; a pattern (``/**``, ``/**/sim``) the
+A file reaches the nodes of the launch files that list it (config/launch/*.launch.yaml, by
+``set_parameters_from_file`` in the node's scope or ``param: [{from: ...}]``; a substitution in a file name
+stands for any value), every node whether or not its ``if``/``unless`` holds; a pattern (``/**``, ``/**/sim``) the
 nodes whose fully qualified name it matches. What a node declares is its module's ``PARAMETERS``
 (vs_common.params_util), imported, not run. A key no node declares is dead: rclpy ignores it in silence,
 and whoever edits it changes nothing. The inline parameters of the graphs are checked the same way.
@@ -23,10 +24,10 @@ from vs_common.entry_points import node_module
 from vs_runtime.rosargs import _node_pattern_matches, flatten_params
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
-GRAPHS = sorted((CONFIG / "graphs").glob("*.yaml"))
+GRAPHS = sorted((CONFIG / "launch").glob("*.launch.yaml"))
 RUNTIME_PARAMETERS = {"use_sim_time"}  # every node's, declared by the runtime
 
-# Files no graph lists, and the programs that read them instead of a node.
+# Files no launch file lists, and the programs that read them instead of a node.
 WITHOUT_GRAPH = {
     "icaro.yaml": "vs_sim.icaro_loop (IcaroScenario.load): I.Ca.Ro. runs as a loop, with no ROS graph",
     "icaro_sim.yaml": "vs_sim.icaro_loop (IcaroScenario.load)",
@@ -87,23 +88,34 @@ class GraphNode:
 
 
 def _any_argument(name: str) -> str:
-    return re.sub(r"\$\(arg [^)]*\)", "*", name)
+    return re.sub(r"\$\([^)]*\)", "*", name)
+
+
+def _walk(graph: str, entities: list, scope: dict, nodes: list) -> None:
+    """The nodes of a launch file's entities, conditions ignored; a group is a scope of its own."""
+    for entity in entities:
+        (kind, attrs), = entity.items()
+        if kind == "group":
+            children = attrs if isinstance(attrs, list) else attrs["children"]
+            _walk(graph, children, {"ns": scope["ns"], "files": list(scope["files"])}, nodes)
+        elif kind in ("push-ros-namespace", "push_ros_namespace"):
+            ns = attrs["namespace"]
+            scope["ns"] = ns if ns.startswith("/") else f"{scope['ns'].rstrip('/')}/{ns}"
+        elif kind == "set_parameters_from_file":
+            scope["files"].append(_any_argument(attrs["filename"]))
+        elif kind == "node":
+            own = attrs.get("param") or []
+            files = scope["files"] + [_any_argument(p["from"]) for p in own if "from" in p]
+            inline = [(p["name"], p["value"]) for p in own if "name" in p]
+            ns = attrs.get("namespace", scope["ns"])
+            nodes.append(GraphNode(graph, f"{ns.rstrip('/')}/{attrs.get('name', attrs['exec'])}", attrs["pkg"],
+                                   attrs["exec"], tuple(Path(f).name for f in files), tuple(inline)))
 
 
 def graph_nodes() -> list[GraphNode]:
-    nodes = []
+    nodes: list[GraphNode] = []
     for path in GRAPHS:
-        doc = yaml.safe_load(path.read_text())
-        namespace = doc.get("namespace", "/").rstrip("/")
-        common = [_any_argument(f) for f in doc.get("parameters") or []]
-        for entry in doc["nodes"]:
-            own = entry.get("parameters") or []
-            files = common + [_any_argument(f) for f in own if isinstance(f, str)]
-            inline = [kv for item in own if isinstance(item, dict) for kv in item.items()]
-            name = entry.get("name", entry["executable"])
-            nodes.append(GraphNode(path.name, f"{entry.get('namespace', namespace).rstrip('/')}/{name}",
-                                   entry["package"], entry["executable"],
-                                   tuple(Path(f).name for f in files), tuple(inline)))
+        _walk(path.name, yaml.safe_load(path.read_text())["launch"], {"ns": "/", "files": []}, nodes)
     return nodes
 
 
@@ -120,7 +132,7 @@ def dead_keys() -> list[str]:
     for path in sorted(CONFIG.glob("*.yaml")):
         readers = [n for n in nodes if any(fnmatch.fnmatch(path.name, f) for f in n.files)]
         if not readers:
-            assert path.name in WITHOUT_GRAPH, f"{path.name}: no graph lists it, and it is not in WITHOUT_GRAPH"
+            assert path.name in WITHOUT_GRAPH, f"{path.name}: no launch file lists it, and it is not in WITHOUT_GRAPH"
             continue
         for pattern, keys in config_sections(path).items():
             reached = [n for n in readers if _node_pattern_matches(pattern, n.fq_name)]
@@ -149,12 +161,13 @@ def test_keys_read_beside_the_node_are_still_read_there(file, pattern):
 
 
 def test_a_key_no_node_declares_is_found(tmp_path, monkeypatch):
-    (tmp_path / "graphs").mkdir()
-    (tmp_path / "graphs" / "g.yaml").write_text(
-        "namespace: /g\nparameters: [../a.yaml]\nnodes: [{package: vs_control, executable: ibvs, name: servo}]\n")
+    (tmp_path / "launch").mkdir()
+    (tmp_path / "launch" / "g.launch.yaml").write_text(
+        "launch:\n  - push-ros-namespace: {namespace: g}\n  - set_parameters_from_file: {filename: $(dirname)/../a.yaml}\n"
+        "  - node: {pkg: vs_control, exec: ibvs, name: servo}\n")
     (tmp_path / "a.yaml").write_text("/**:\n  ros__parameters:\n    control.gain: 0.5\n    control.sample_time: 0.06\n"
                                      "/**/other:\n  ros__parameters:\n    control.gain: 0.5\n")
     monkeypatch.setattr(sys.modules[__name__], "CONFIG", tmp_path)
-    monkeypatch.setattr(sys.modules[__name__], "GRAPHS", [tmp_path / "graphs" / "g.yaml"])
+    monkeypatch.setattr(sys.modules[__name__], "GRAPHS", [tmp_path / "launch" / "g.launch.yaml"])
     assert dead_keys() == ["a.yaml /**: control.sample_time (reaches ['/g/servo'])",
                            "a.yaml /**/other: control.gain (reaches [])"]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from graph_helpers import GRAPHS, OutputWatcher, private_env, vs_command
+from graph_helpers import LAUNCH_FILES, OutputWatcher, private_env, vs_command
 
 pytestmark = pytest.mark.graph
 
@@ -53,7 +53,8 @@ def _wait_until(predicate, timeout: float, what: str, alive=lambda: True, contex
 
 def test_record_then_play_gives_the_same_messages_and_timing(tmp_path, monkeypatch):
     from vs_tools.demo import recorder_spec
-    from vs_tools.launcher import Launcher, load_graph
+    from vs_tools.launch_file import load_launch_file
+    from vs_tools.launcher import Launcher
 
     env = private_env()
     for key, value in env.items():
@@ -62,7 +63,7 @@ def test_record_then_play_gives_the_same_messages_and_timing(tmp_path, monkeypat
     spec = recorder_spec(first)
     spec.params = {"output": str(first), "topics": TOPICS}
     with open(log_path, "w") as log:
-        launcher = Launcher(load_graph(GRAPHS / "blobs_sim.yaml") + [spec], out=log)
+        launcher = Launcher(load_launch_file(LAUNCH_FILES / "blobs_sim.launch.yaml") + [spec], out=log)
         result: dict = {}
         thread = threading.Thread(target=lambda: result.setdefault("code", launcher.run()), daemon=True)
         thread.start()

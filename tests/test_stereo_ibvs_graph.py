@@ -1,5 +1,5 @@
 """Stereo IBVS (seed 003) as the node graph: pybullet arm with the stereo rig, two blob detectors, the stereo
-servo and the velocity arm driver as separate processes (config/graphs/stereo_ibvs_sim.yaml), in lockstep."""
+servo and the velocity arm driver as separate processes (config/launch/stereo_ibvs_sim.launch.yaml), in lockstep."""
 from __future__ import annotations
 
 import numpy as np
@@ -27,7 +27,7 @@ def _run(tmp_path, monkeypatch, until: float, feature: str = "points_3d", action
     for key, value in private_env().items():
         monkeypatch.setenv(key, value)
     bag = tmp_path / "bag"
-    with graph_run("stereo_ibvs_sim.yaml", bag, tmp_path / "launch.log",
+    with graph_run("stereo_ibvs_sim", bag, tmp_path / "launch.log",
                    {"real_time_factor": "0.0", "feature": feature}, max_duration=300,
                    topics=stereo_servo_log_topics(NS)) as (launcher, node):
         for when, action in actions:

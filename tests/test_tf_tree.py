@@ -74,7 +74,7 @@ def _matrix(t) -> np.ndarray:
 
 
 def test_marco_graph_tf_tree_frames_and_chain(monkeypatch, tmp_path):
-    """One run of config/graphs/marco_sim.yaml held by a latched e-stop, so that the robot stands still and
+    """One run of config/launch/marco_sim.launch.yaml held by a latched e-stop, so that the robot stands still and
     its TF chain must give the simulator's true camera pose exactly."""
     from graph_helpers import private_env, spin_until
     from marco_helpers import latched_bool_publisher
@@ -98,7 +98,7 @@ def test_marco_graph_tf_tree_frames_and_chain(monkeypatch, tmp_path):
                 parents.setdefault(t.child_frame_id, set()).add(t.header.frame_id)
         return callback
 
-    with graph_run("marco_sim.yaml", None, tmp_path / "launch.log", {"real_time_factor": "0.0"},
+    with graph_run("marco_sim", None, tmp_path / "launch.log", {"real_time_factor": "0.0"},
                    max_duration=120.0) as (launcher, node):
         latched_bool_publisher(node, "/marco/e_stop", True)
         node.create_subscription(interfaces.TFMessage, "/tf", on_tf(tf), TF_QOS)

@@ -3,7 +3,7 @@
 <package format="3">
   <name>vs_common</name>
   <version>0.1.0</version>
-  <description>Helpers shared by the nodes: image and numpy, SE(3), pinhole camera, diagnostics, parameters; the parameter and graph files</description>
+  <description>Helpers shared by the nodes: image and numpy, SE(3), pinhole camera, diagnostics, parameters; the parameter and launch files</description>
   <maintainer email="dev@visual-servoing.invalid">Visual servoing team</maintainer>
   <license>Apache-2.0</license>
 
@@ -17,6 +17,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <!-- config/launch/*.launch.yaml under ros2 launch (ros2launch brings launch_yaml) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -16,8 +16,6 @@
   <exec_depend>vs_drivers</exec_depend>
   <exec_depend>vs_sim</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>launch</exec_depend>
-  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

@@ -8,4 +8,4 @@ from vs_common.entry_points import ament_setup  # noqa: E402
 
 # `vs` in bin/ (on PATH after `source install/setup.bash`); the node executables stay in lib/vs_tools
 ament_setup("vs_tools", "Tools: vs command line, launcher, recorder, bags, reports, demos",
-            share_globs=("launch/*.py",), bin_scripts=("scripts/vs",))
+            bin_scripts=("scripts/vs",))

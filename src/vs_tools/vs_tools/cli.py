@@ -1,6 +1,6 @@
 """``vs``: the ros2 command line where it can be mirrored, plus the project's own verbs.
 
-    vs run PKG EXE [--ros-args ...]          vs launch GRAPH.yaml [name:=value ...] [--duration S]
+    vs run PKG EXE [--ros-args ...]          vs launch [PKG] FILE.launch.yaml [name:=value ...] [--duration S]
     vs topic list [-t] | echo T [--once] [-n N] | hz T [--duration S]
     vs node list                             vs record -o DIR (-a | TOPIC ...) [--duration S]
     vs bag info DIR | play DIR [--rate R] | reindex DIR
@@ -45,11 +45,17 @@ def cmd_run(ns) -> int:
 
 
 def cmd_launch(ns) -> int:
-    from vs_tools.launcher import GraphError, Launcher, load_graph, parse_launch_arguments
+    from vs_tools.launch_file import LaunchFileError, find_launch_file, load_launch_file, parse_launch_arguments
+    from vs_tools.launcher import Launcher
 
     try:
-        specs = load_graph(ns.graph, parse_launch_arguments(ns.arguments))
-    except GraphError as exc:
+        # `vs launch PKG FILE` as `ros2 launch PKG FILE`: a second word that is no name:=value names the file
+        if ns.arguments and ":=" not in ns.arguments[0]:
+            path, rest = find_launch_file(ns.file, ns.arguments[0]), ns.arguments[1:]
+        else:
+            path, rest = ns.file, ns.arguments
+        specs = load_launch_file(path, parse_launch_arguments(rest))
+    except LaunchFileError as exc:
         print(f"vs launch: {exc}", file=sys.stderr)
         return 2
     import signal
@@ -429,8 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("args", nargs=argparse.REMAINDER)
     r.set_defaults(func=cmd_run)
 
-    la = sub.add_parser("launch", help="run a graph file's nodes as processes (like ros2 launch)")
-    la.add_argument("graph")
+    la = sub.add_parser("launch", help="run a ROS 2 YAML launch file's nodes as processes (like ros2 launch)")
+    la.add_argument("file", help="a .launch.yaml file, or a package whose share holds the next word's file")
     la.add_argument("arguments", nargs="*", help="launch arguments name:=value")
     la.add_argument("--duration", type=float, default=None, help="stop the graph cleanly after this many seconds")
     la.set_defaults(func=cmd_launch)

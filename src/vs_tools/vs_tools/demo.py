@@ -8,10 +8,9 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from vs_common.config_files import config_dir
-from vs_tools.launcher import Launcher, NodeSpec, load_graph
-
-GRAPHS = config_dir() / "graphs"
+from vs_common.config_files import launch_file
+from vs_tools.launch_file import load_launch_file
+from vs_tools.launcher import Launcher, NodeSpec
 
 
 def recorder_spec(output: Path, topics: list[str] | None = None) -> NodeSpec:
@@ -20,21 +19,22 @@ def recorder_spec(output: Path, topics: list[str] | None = None) -> NodeSpec:
     return NodeSpec("vs_tools", "recorder", "recorder", "/", params=params, stop_first=True)
 
 
-def run_recorded(graph: str, output: Path, duration: float, arguments: dict | None = None) -> tuple[int, Path]:
-    """Launch ``graph`` with a recorder for ``duration`` s; returns (launcher exit code, bag path)."""
-    bag = output / f"{Path(graph).stem}_{time.strftime('%Y%m%d_%H%M%S')}"
+def run_recorded(scenario: str, output: Path, duration: float, arguments: dict | None = None) -> tuple[int, Path]:
+    """Launch config/launch/SCENARIO.launch.yaml with a recorder for ``duration`` s; returns (launcher exit
+    code, bag path)."""
+    bag = output / f"{scenario}_{time.strftime('%Y%m%d_%H%M%S')}"
     if bag.exists():
         shutil.rmtree(bag)
-    specs = load_graph(GRAPHS / graph, arguments) + [recorder_spec(bag)]
+    specs = load_launch_file(launch_file(scenario), arguments) + [recorder_spec(bag)]
     return Launcher(specs).run(duration), bag
 
 
 @contextmanager
-def graph_run(graph: str, bag: Path | None, log_path: Path, arguments: dict | None = None,
+def graph_run(scenario: str, bag: Path | None, log_path: Path, arguments: dict | None = None,
               max_duration: float = 600.0, topics: list[str] | None = None,
               node_env: dict[str, dict[str, str]] | None = None):
-    """Run ``graph`` with a recorder (on sim time; none if ``bag`` is None; of ``topics`` only if given)
-    in a background thread, with a node of our own beside it.
+    """Run config/launch/SCENARIO.launch.yaml with a recorder (on sim time; none if ``bag`` is None; of
+    ``topics`` only if given) in a background thread, with a node of our own beside it.
 
     Yields (launcher, node): ``node`` follows /clock in ``node.sim_time`` and can publish into the
     graph. Leaving the block stops the graph and waits for it; ``launcher.exit_code`` and
@@ -44,7 +44,7 @@ def graph_run(graph: str, bag: Path | None, log_path: Path, arguments: dict | No
     from vs_runtime.interfaces import Clock
     from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, init, try_shutdown
 
-    specs = load_graph(GRAPHS / graph, arguments)
+    specs = load_launch_file(launch_file(scenario), arguments)
     for spec in specs:
         spec.env.update((node_env or {}).get(spec.name, {}))
     if bag is not None:
@@ -98,7 +98,7 @@ def demo_blobs(output: Path, duration: float) -> int:
     from vs_tools.bag import bag_summary
     from vs_tools.bag_analysis import compare_features, read_topic
 
-    code, bag = run_recorded("blobs_sim.yaml", output, duration)
+    code, bag = run_recorded("blobs_sim", output, duration)
     if code != 0:
         print("demo: the graph failed; see the log above", file=sys.stderr)
         return code
@@ -121,7 +121,7 @@ def demo_marco(output: Path, duration: float) -> int:
     bag = output / f"marco_{time.strftime('%Y%m%d_%H%M%S')}"
     errors: list[tuple[float, float]] = []
     desired: list = []
-    with graph_run("marco_sim.yaml", bag, output / "marco_launch.log", {"real_time_factor": "0.0"}) as (launcher, node):
+    with graph_run("marco_sim", bag, output / "marco_launch.log", {"real_time_factor": "0.0"}) as (launcher, node):
         from vs_runtime.ros import qos_profile_latched
 
         node.create_subscription(PolygonStamped, "/marco/desired_features",
@@ -180,14 +180,14 @@ def calibrate_nxc100(calibration: Path, log_dir: Path) -> int:
     calibration.mkdir(parents=True, exist_ok=True)
     args = {"calibration": str(calibration), "real_time_factor": "0.0"}
     print("1/2 stereo calibration: chessboard views ...", flush=True)
-    with graph_run("nxc100_sim.yaml", None, log_dir / "nxc100_stereo_calibration.log",
+    with graph_run("nxc100_sim", None, log_dir / "nxc100_stereo_calibration.log",
                    {**args, "phase": "stereo_calibration"}):
         code = _calibrate("stereo", ["--topics", "--ns", "/nxc100", "--pairs", "20", "--timeout", "300",
                                      "--output", str(calibration)], log_dir / "nxc100_calibrate_stereo.log")
     if code:
         return code
     print("2/2 camera-to-base calibration: the arm through the 20 poses of Table 3.2 ...", flush=True)
-    with graph_run("nxc100_sim.yaml", None, log_dir / "nxc100_camera_to_base.log", {**args, "phase": "camera_to_base"}):
+    with graph_run("nxc100_sim", None, log_dir / "nxc100_camera_to_base.log", {**args, "phase": "camera_to_base"}):
         return _calibrate("camera-to-base", ["--use-sim-time", "--timeout", "20",
                                              "-o", str(calibration / "camera_to_base.yaml")],
                           log_dir / "nxc100_calibrate_camera_to_base.log")
@@ -204,7 +204,7 @@ def demo_nxc100(output: Path, duration: float) -> int:
         return code
     bag = output / f"nxc100_{time.strftime('%Y%m%d_%H%M%S')}"
     print(f"tracking the ball for {duration:.0f} s ...", flush=True)
-    with graph_run("nxc100_sim.yaml", bag, output / "nxc100_track.log", {"calibration": str(calibration)},
+    with graph_run("nxc100_sim", bag, output / "nxc100_track.log", {"calibration": str(calibration)},
                    topics=NXC100_TOPICS) as (launcher, node):
         wait_sim_time(node, duration, timeout=10 * duration)
     if launcher.failed:
@@ -230,7 +230,7 @@ def demo_stereo_ibvs(output: Path, duration: float) -> int:
         worst: list[tuple[float, float]] = []
         print(f"stereo IBVS with {feature} features: until the images are within 1 px of the goal for 1 s "
               f"(at most {duration:.0f} s of simulated time) ...", flush=True)
-        with graph_run("stereo_ibvs_sim.yaml", bag, output / f"stereo_ibvs_{feature}.log",
+        with graph_run("stereo_ibvs_sim", bag, output / f"stereo_ibvs_{feature}.log",
                        {"real_time_factor": "0.0", "feature": feature}) as (launcher, node):
             from vs_runtime.interfaces import Float64MultiArray
             from vs_runtime.ros import qos_profile_latched

@@ -32,9 +32,10 @@ SIGNALS = {"SIGSTOP": signal.SIGSTOP, "SIGKILL": signal.SIGKILL}
 
 @dataclass(frozen=True)
 class GraphCase:
-    """A graph file, the node names that play each part, and the driver's topics to the simulated robot."""
+    """A scenario (config/launch/SCENARIO.launch.yaml), the node names that play each part, and the
+    driver's topics to the simulated robot."""
 
-    graph: str
+    scenario: str
     namespace: str
     driver: str
     driver_module: str  # whose DEFAULTS hold the parameters the graph leaves unset
@@ -43,10 +44,10 @@ class GraphCase:
 
 
 GRAPHS = {
-    "marco": GraphCase("marco_sim.yaml", "/marco", "pioneer_driver", "vs_drivers.pioneer_driver_node",
+    "marco": GraphCase("marco_sim", "/marco", "pioneer_driver", "vs_drivers.pioneer_driver_node",
                        {"controller": "marco_kinematics", "detector": "blob_detector", "sim": "sim"},
                        (("sim/cmd_vel", "twist"), ("sim/pan_tilt/cmd", "joints"))),
-    "stereo_ibvs": GraphCase("stereo_ibvs_sim.yaml", "/stereo_ibvs", "arm_driver", "vs_drivers.arm_driver_node",
+    "stereo_ibvs": GraphCase("stereo_ibvs_sim", "/stereo_ibvs", "arm_driver", "vs_drivers.arm_driver_node",
                              {"controller": "stereo_servo", "detector": "left_detector", "sim": "sim"},
                              (("sim/joint_velocity", "joints"),)),
 }

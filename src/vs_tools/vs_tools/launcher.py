@@ -1,23 +1,12 @@
-"""Graph files (config/graphs/*.yaml) and the launcher that runs one as separate processes.
+"""The launcher: the nodes of a launch file (vs_tools.launch_file) as processes, their output prefixed,
+stopped together.
 
-A graph file::
-
-    namespace: /marco              # default namespace of every node (optional)
-    arguments: {driver: sim}       # launch arguments and their defaults; `vs launch g.yaml driver:=hardware`
-    parameters: [../marco.yaml]    # parameter files every node gets (paths relative to the graph file)
-    nodes:
-      - {package: vs_sim, executable: sim, name: sim,
-         parameters: [../sim.yaml, {lockstep.topic: features}],
-         remappings: {image: camera/image_raw}, when: {driver: sim}, required: true}
-
-``$(arg NAME)`` anywhere in a string is replaced by the argument's value; ``when`` starts a node
-only if the arguments have those values (a list: any of them). Every node is required unless it says otherwise: a graph
-that drives a robot is not left running with a dead member.
+Beyond ros2 launch: recorders are stopped, and waited for, before the others; the launch ends with
+a failure if any node failed.
 """
 from __future__ import annotations
 
 import os
-import re
 import selectors
 import signal
 import subprocess
@@ -31,18 +20,13 @@ from typing import Any
 
 import yaml
 
-from vs_common.entry_points import PACKAGES, node_module
-from vs_runtime.rosargs import RosArgsError, validate_namespace, validate_node_name
-
-_ARG = re.compile(r"\$\(arg ([A-Za-z_][A-Za-z0-9_]*)\)")
-
-
-class GraphError(ValueError):
-    """A graph file that cannot be launched; the message names the file and the problem."""
+from vs_common.entry_points import node_module
 
 
 @dataclass
 class NodeSpec:
+    """One node to start, as a launch file's ``node`` entity says (required: ``on_exit: shutdown``)."""
+
     package: str
     executable: str
     name: str
@@ -70,141 +54,12 @@ class NodeSpec:
         return args + self.extra_args
 
 
-def parse_launch_arguments(items: list[str]) -> dict[str, str]:
-    out = {}
-    for item in items:
-        if ":=" not in item:
-            raise GraphError(f"launch argument {item!r}: expected name:=value")
-        k, v = item.split(":=", 1)
-        out[k] = v
-    return out
-
-
-def load_graph(path: str | Path, arguments: dict[str, str] | None = None) -> list[NodeSpec]:
-    """The nodes a graph file starts with these launch arguments, every field checked."""
-    path = Path(path)
-    where = str(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise GraphError(f"{where}: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise GraphError(f"{where}: not valid YAML: {exc}") from None
-    if not isinstance(doc, dict) or "nodes" not in doc:
-        raise GraphError(f"{where}: a graph file is a mapping with a 'nodes' list")
-    unknown = set(doc) - {"namespace", "arguments", "parameters", "nodes", "description"}
-    if unknown:
-        raise GraphError(f"{where}: unknown top-level keys {sorted(unknown)}")
-    if not isinstance(doc.get("arguments") or {}, dict):
-        raise GraphError(f"{where}: 'arguments' must map argument names to default values")
-    declared = {str(k): str(v) for k, v in (doc.get("arguments") or {}).items()}
-    given = dict(arguments or {})
-    undeclared = set(given) - set(declared)
-    if undeclared:
-        raise GraphError(f"{where}: no launch argument(s) {sorted(undeclared)}; this graph takes {sorted(declared)}")
-    values = {**declared, **given}
-
-    def subst(value: Any, ctx: str) -> Any:
-        if isinstance(value, str):
-            def repl(m):
-                if m.group(1) not in values:
-                    raise GraphError(f"{where}: {ctx} uses $(arg {m.group(1)}), which the graph does not declare")
-                return values[m.group(1)]
-            return _ARG.sub(repl, value)
-        if isinstance(value, list):
-            return [subst(v, ctx) for v in value]
-        if isinstance(value, dict):
-            return {k: subst(v, ctx) for k, v in value.items()}
-        return value
-
-    def resolve_file(f: str, ctx: str) -> str:
-        p = (path.parent / f).resolve()
-        if not p.is_file():
-            raise GraphError(f"{where}: {ctx}: parameter file {f} not found (looked at {p})")
-        return str(p)
-
-    def checked_name(check, value, ctx: str) -> str:
-        try:
-            return check(value)
-        except RosArgsError as exc:
-            raise GraphError(f"{where}: {ctx}: {exc}") from None
-
-    def file_list(value, ctx: str) -> list:
-        if not isinstance(value, list):
-            raise GraphError(f"{where}: {ctx}: 'parameters' must be a list (of file names or mappings)")
-        return value
-
-    namespace = checked_name(validate_namespace, subst(doc.get("namespace", "/"), "namespace"), "namespace")
-    common = [resolve_file(subst(f, "parameters"), "parameters")
-              for f in file_list(doc.get("parameters") or [], "top level")]
-    nodes = doc["nodes"]
-    if not isinstance(nodes, list) or not nodes:
-        raise GraphError(f"{where}: 'nodes' must be a non-empty list")
-    specs, names = [], set()
-    for i, entry in enumerate(nodes):
-        ctx = f"nodes[{i}]"
-        if not isinstance(entry, dict):
-            raise GraphError(f"{where}: {ctx} must be a mapping")
-        bad = set(entry) - {"package", "executable", "name", "namespace", "parameters", "remappings", "when",
-                            "required", "arguments"}
-        if bad:
-            raise GraphError(f"{where}: {ctx}: unknown keys {sorted(bad)}")
-        when = entry.get("when") or {}
-        for k in when:
-            if k not in values:
-                raise GraphError(f"{where}: {ctx}: 'when' names {k!r}, which the graph does not declare")
-        # `when: {arg: value}` or `when: {arg: [value, ...]}`: the node runs if the argument has (one of) them
-        if any(str(values[k]) not in ([str(x) for x in v] if isinstance(v, list) else [str(v)])
-               for k, v in when.items()):
-            continue
-        for key in ("package", "executable"):
-            if key not in entry:
-                raise GraphError(f"{where}: {ctx} has no '{key}'")
-        package, executable = entry["package"], entry["executable"]
-        if package not in PACKAGES:
-            raise GraphError(f"{where}: {ctx}: unknown package {package!r}; expected one of {list(PACKAGES)}")
-        if not _module_exists(node_module(package, executable)):
-            raise GraphError(f"{where}: {ctx}: package {package} has no executable {executable!r}")
-        name = checked_name(validate_node_name, entry.get("name", executable), ctx)
-        ns = checked_name(validate_namespace, subst(entry.get("namespace", namespace), ctx), ctx)
-        if (ns, name) in names:
-            raise GraphError(f"{where}: {ctx}: two nodes named {ns.rstrip('/')}/{name}")
-        names.add((ns, name))
-        files, inline = list(common), {}
-        for raw in file_list(entry.get("parameters") or [], ctx):
-            item = subst(raw, ctx)
-            if isinstance(item, str):
-                files.append(resolve_file(item, ctx))
-            elif isinstance(item, dict):
-                # a value that came from $(arg ...) is typed by YAML, as launch_ros types parameters
-                inline.update({k: (yaml.safe_load(v) if isinstance(v, str) and isinstance(raw.get(k), str)
-                                   and _ARG.search(raw[k]) else v) for k, v in item.items()})
-            else:
-                raise GraphError(f"{where}: {ctx}: parameters are file names or mappings, got {item!r}")
-        remaps = subst(entry.get("remappings") or {}, ctx)
-        if not isinstance(remaps, dict):
-            raise GraphError(f"{where}: {ctx}: remappings must map from-name to to-name")
-        specs.append(NodeSpec(package, executable, name, ns, files, inline,
-                              {str(k): str(v) for k, v in remaps.items()}, bool(entry.get("required", True)),
-                              [str(a) for a in subst(entry.get("arguments") or [], ctx)],
-                              stop_first=(package, executable) == ("vs_tools", "recorder")))
-    return specs
-
-
-def _module_exists(module: str) -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec(module) is not None
-    except ModuleNotFoundError:
-        return False
-
-
 def write_inline_params(spec: NodeSpec, directory: Path) -> str | None:
-    """The node's own graph parameters as a parameter file in ``directory`` (None if it has none), to
-    follow its parameter files on its command line, as launch_ros does with a node's dictionaries.
+    """The node's own parameters (its ``{name, value}`` entries) as a parameter file in ``directory``
+    (None if it has none), to follow its parameter files on its command line, as launch_ros does.
 
-    Under the node's fully qualified name, not /**: rcl puts every -p and --params-file into one table
+    Under the node's fully qualified name, as launch_ros writes them for a node of known name and
+    namespace, not /**: rcl puts every -p and --params-file into one table
     of node patterns, each where it first appeared, and rclpy applies the matching ones in that order
     (vs_runtime.rosargs.node_param_overrides), so a /** here would join the /** of an earlier file and
     lose to that file's /**/sim. The node's own name is new to the table unless a parameter file used it.
