@@ -17,8 +17,10 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>vs_control</exec_depend>
+  <exec_depend>vs_perception</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

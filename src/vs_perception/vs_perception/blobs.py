@@ -47,6 +47,9 @@ class BlobParams:
     """Parameters of :func:`detect_blobs`.
 
     Attributes:
+        blur_kernel: size in pixels (odd) of the Gaussian blur before the binarisation, as the I.Ca.Ro.
+            vision unit does it (seed 002, section 3.2); 1 = no blur (MARCO's pipeline has none).
+            Everything after it, the centroids too, sees the blurred image.
         threshold: grey level of the binarisation, 0-255 (seed: 100).  DARK
             blobs are the pixels below it, BRIGHT blobs the pixels above it.
         polarity: see :class:`Polarity`.
@@ -61,6 +64,7 @@ class BlobParams:
         centroid: see :class:`CentroidMethod`.
     """
 
+    blur_kernel: int = 1
     threshold: int = 100
     polarity: Polarity = Polarity.DARK
     opening_kernel: int = 3
@@ -74,6 +78,8 @@ class BlobParams:
     def __post_init__(self) -> None:
         if not 0 <= self.threshold <= 255:
             raise ValueError(f"threshold must be in 0..255, got {self.threshold}")
+        if int(self.blur_kernel) != self.blur_kernel or self.blur_kernel < 1 or self.blur_kernel % 2 == 0:
+            raise ValueError(f"blur_kernel must be a positive odd integer, got {self.blur_kernel}")
         object.__setattr__(self, "polarity", Polarity(self.polarity))
         object.__setattr__(self, "centroid", CentroidMethod(self.centroid))
         if int(self.opening_kernel) != self.opening_kernel or self.opening_kernel < 1:
@@ -145,6 +151,11 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return img
 
 
+def blur(gray: np.ndarray, kernel: int) -> np.ndarray:
+    """Gaussian blur with a ``kernel`` x ``kernel`` window (OpenCV's sigma for that size); 1 leaves ``gray``."""
+    return gray if kernel <= 1 else cv2.GaussianBlur(gray, (kernel, kernel), 0)
+
+
 def binarize(gray: np.ndarray, threshold: int, polarity: Polarity | str = Polarity.DARK) -> np.ndarray:
     """Foreground mask (uint8 0/255): pixels below (DARK) or above (BRIGHT) ``threshold``."""
     return cv2.compare(gray, float(threshold), cv2.CMP_LT if Polarity(polarity) is Polarity.DARK else cv2.CMP_GT)
@@ -191,7 +202,7 @@ def find_blobs(image: np.ndarray, params: BlobParams = BlobParams()) -> BlobDete
     component, and only a component that may pass the criteria is labelled, in a window around it.
     Labelling the whole image with statistics would cost more than all the rest together.
     """
-    gray = to_gray(image)
+    gray = blur(to_gray(image), params.blur_kernel)
     binary = binarize(gray, params.threshold, params.polarity)
     # Outside the foreground's bounding box all is background, and the opening reads pixels at
     # most kernel // 2 away: it and the contours are the same on that box with such a margin.
@@ -209,7 +220,7 @@ def find_blobs(image: np.ndarray, params: BlobParams = BlobParams()) -> BlobDete
     height, width = gray.shape
     # the centroid's window around a component: the rim that the threshold and the opening cut
     # off lies within a few pixels of it
-    margin = params.opening_kernel // 2 + 3
+    margin = params.opening_kernel // 2 + params.blur_kernel // 2 + 3
     rejected = {"border": 0, "area_small": 0, "area_large": 0, "compactness": 0}
     blobs = []
     for contour in outer:
