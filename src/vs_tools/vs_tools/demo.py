@@ -41,7 +41,8 @@ def graph_run(scenario: str, bag: Path | None, log_path: Path, arguments: dict |
     ``launcher.log_text`` are set then. ``node_env`` adds to the environment of the nodes it names
     (``{"sim": {"VS_RUNTIME": "dds"}}`` runs the simulator on the embedded runtime).
     """
-    from vs_runtime.interfaces import Clock
+    from vs_common.diagnostics import DIAGNOSTICS_TOPIC
+    from vs_runtime.interfaces import Clock, DiagnosticArray
     from vs_runtime.ros import Node, QoSProfile, ReliabilityPolicy, init, try_shutdown
 
     specs = load_launch_file(launch_file(scenario), arguments)
@@ -62,10 +63,20 @@ def graph_run(scenario: str, bag: Path | None, log_path: Path, arguments: dict |
         node.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
 
     node.create_subscription(Clock, "/clock", on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    node.sim_status = {}  # the simulator's last /diagnostics values, for its real-time factor
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name.endswith(": simulator"):
+                node.sim_status = {kv.key: kv.value for kv in status.values}
+
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10)
     thread.start()
     try:
         yield launcher, node
     finally:
+        if node.sim_status:
+            print(simulator_summary(node.sim_status), flush=True)
         launcher.request_stop()
         thread.join(120)
         node.destroy_node()
@@ -73,6 +84,16 @@ def graph_run(scenario: str, bag: Path | None, log_path: Path, arguments: dict |
         log.close()
         launcher.exit_code = result.get("code")
         launcher.log_text = log_path.read_text()
+
+
+def simulator_summary(status: dict[str, str]) -> str:
+    """One line of the simulator's achieved real-time factor and frame cost, from its /diagnostics values."""
+    asked = status.get("real_time_factor_asked", "?")
+    asked = "as fast as lockstep allows" if asked == "0" else f"asked {asked}"
+    return (f"simulator: {status.get('sim_time', '?')} s simulated at a real-time factor of "
+            f"{status.get('real_time_factor_run', '?')} ({asked}; {status.get('real_time_factor', '?')} over the last "
+            f"second), {status.get('frame_ms', '?')} ms of rendering and publishing per frame, "
+            f"renderer {status.get('renderer', '?')}")
 
 
 def wait_sim_time(node, t: float, timeout: float = 120.0, until=None) -> None:
@@ -103,6 +124,10 @@ def demo_blobs(output: Path, duration: float) -> int:
         print("demo: the graph failed; see the log above", file=sys.stderr)
         return code
     print(bag_summary(bag))
+    statuses = [{kv.key: kv.value for kv in status.values} for _, msg in read_topic(bag, "/diagnostics")
+                for status in msg.status if status.name.endswith(": simulator")]
+    if statuses:
+        print(simulator_summary(statuses[-1]))
     result = compare_features(read_topic(bag, "/marco/features"), read_topic(bag, "/marco/ground_truth/features"))
     print(f"\nblob features against ground truth: {result.summary()}")
     ok = result.complete > 0 and result.max_error < 0.5 and result.order_changes == 0
