@@ -11,9 +11,15 @@ t. Our own node (graph_run's) subscribes to /marco/camera/image_raw (reliable, d
 
 The image reaches our node and the detector side by side, so its transport from the sim is not
 in this figure (what is: the detector's copy arriving later than ours, detection, the features'
-transport, the law, the command's transport); the true publish-to-command time is about one image
-transfer more. Our node's arrival time of the image is itself a little late (it deserialises its
-own 1.3 MB copy first), which makes the figure a lower bound of that part too.
+transport, the law, the command's transport). Our node's arrival time of the image is itself a
+little late (it deserialises its own 1.3 MB copy first), which makes the figure a lower bound of
+that part too. The true figure, from the camera to the command with every transport in it, comes
+from the sim's ``sim/frame_time``: the system clock's time (time.time) as each frame goes out,
+stamped with the frame's time, against the system clock's time at the command's arrival:
+
+    camera -> cmd_vel = time.time() at the arrival of cmd_vel(t) - frame_time(t).time_ref
+
+(one machine, one clock; target under 10 ms median on the default runtime).
 
 Baseline, same run: the one-process compute of the same chain, timed on the run's own images read
 back from the recording: find_blobs + BlobTracker.update (the detector) and ServoTask.set_current +
@@ -60,16 +66,21 @@ def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]
     domain = random.SystemRandom().randint(100, 230)
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     from vs_tools.demo import graph_run, wait_sim_time
-    from vs_runtime.interfaces import Image, PolygonStamped, TwistStamped
+    from vs_runtime.interfaces import Image, PolygonStamped, TimeReference, TwistStamped
     from vs_runtime.ros import QoSProfile, ReliabilityPolicy
 
-    arrivals: dict[str, dict[int, float]] = {"image": {}, "features": {}, "cmd": {}}
+    arrivals: dict[str, dict[int, float]] = {"image": {}, "features": {}, "cmd": {}, "published": {}, "cmd_wall": {}}
 
     def note(kind: str):
         def callback(msg) -> None:
-            now = time.monotonic()  # first thing: what follows must not count
+            now, wall = time.monotonic(), time.time()  # first thing: what follows must not count
             arrivals[kind].setdefault(stamp_ns(msg), now)
+            if kind == "cmd":
+                arrivals["cmd_wall"].setdefault(stamp_ns(msg), wall)
         return callback
+
+    def on_frame_time(msg) -> None:
+        arrivals["published"].setdefault(stamp_ns(msg), msg.time_ref.sec + msg.time_ref.nanosec * 1e-9)
 
     bag = workdir / "bag"
     with graph_run("marco_sim", bag, workdir / "launch.log", {"real_time_factor": "1.0"},
@@ -78,6 +89,7 @@ def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]
                                  QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(PolygonStamped, f"{NS}/features", note("features"), 10)
         node.create_subscription(TwistStamped, f"{NS}/cmd_vel", note("cmd"), 10)
+        node.create_subscription(TimeReference, f"{NS}/sim/frame_time", on_frame_time, 10)
         wait_sim_time(node, seconds, timeout=4 * seconds + 90)
     if launcher.failed or launcher.exit_code not in (0, None):
         print(launcher.log_text[-4000:], file=sys.stderr)
@@ -183,7 +195,9 @@ def main(argv: list[str] | None = None) -> None:
     if end_to_end.size == 0:
         raise RuntimeError(f"no cmd_vel matched an image by stamp ({len(arrivals['image'])} images, "
                            f"{len(arrivals['cmd'])} commands arrived)")
-    stages = {"image -> cmd_vel (end to end)": end_to_end,
+    camera_to_cmd = latencies_ms(arrivals, "published", "cmd_wall")
+    stages = {"camera -> cmd_vel (all of it)": camera_to_cmd,
+              "image -> cmd_vel (end to end)": end_to_end,
               "  image -> features": latencies_ms(arrivals, "image", "features"),
               "  features -> cmd_vel": latencies_ms(arrivals, "features", "cmd")}
     images_after = sum(1 for s in arrivals["image"] if s >= WARMUP_S * 1e9)
@@ -191,7 +205,8 @@ def main(argv: list[str] | None = None) -> None:
           f"wall time (the sim reports a real-time factor of {rtf:.2f}; in lockstep each frame is answered "
           f"before the next); {len(end_to_end)} of {images_after} images after the first {WARMUP_S:g} s "
           f"answered by a cmd_vel with their stamp")
-    print("latency at our node (wall clock); the image transport from the sim is not in it (see the docstring)")
+    print("latency: camera = the sim's publish of the image (sim/frame_time, system clock), transport included; "
+          "image = its arrival at our node, transport not included (see the docstring)")
     print(f"  {'':<31}{'median':>9}{'p90':>9}{'p99':>9}{'max':>9}")
     for name, values in stages.items():
         p50, p90, p99 = np.percentile(values, [50, 90, 99])
@@ -207,7 +222,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  end-to-end / compute (medians)  {median / compute_median:.2f}")
     print(f"  end-to-end median {median:.2f} ms, target < {TARGET_MEDIAN_MS:g} ms: "
           f"{'met' if median < TARGET_MEDIAN_MS else 'MISSED'}")
-    print(f"RESULT runtime={args.runtime} median_ms={median:.3f} compute_ms={compute_median:.3f} rtf={rtf:.3f}")
+    print(f"RESULT runtime={args.runtime} median_ms={median:.3f} camera_ms={float(np.median(camera_to_cmd)):.3f} "
+          f"compute_ms={compute_median:.3f} rtf={rtf:.3f}")
 
 
 def both_runtimes(args) -> None:
@@ -229,6 +245,8 @@ def both_runtimes(args) -> None:
     print("==== both ====")
     print(f"image -> cmd_vel median: rclpy {r['median_ms']:.2f} ms, embedded {d['median_ms']:.2f} ms, "
           f"rclpy / embedded {r['median_ms'] / d['median_ms']:.2f} (goal 1.2)")
+    print(f"camera -> cmd_vel median (transport included): rclpy {r['camera_ms']:.2f} ms, embedded "
+          f"{d['camera_ms']:.2f} ms, rclpy / embedded {r['camera_ms'] / d['camera_ms']:.2f} (goal: under 10 ms on rclpy)")
     print(f"real-time factor: rclpy {r['rtf']:.2f}, embedded {d['rtf']:.2f}")
 
 

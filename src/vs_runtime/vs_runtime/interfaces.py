@@ -48,6 +48,7 @@ MESSAGES: dict[str, str] = {
         "sensor_msgs/msg/CameraInfo",
         "sensor_msgs/msg/RegionOfInterest",
         "sensor_msgs/msg/JointState",
+        "sensor_msgs/msg/TimeReference",
         "stereo_msgs/msg/DisparityImage",
         "nav_msgs/msg/Odometry",
         "tf2_msgs/msg/TFMessage",

@@ -13,6 +13,10 @@ arm with the parallel stereo rig on its flange before the 5-point target, seed 0
 ``ground_truth/left_features`` and ``ground_truth/right_features`` and the rig's pose on /tf every
 frame; takes joint velocities on ``sim/joint_velocity``, a JointState of rates, rad/s).
 
+Every camera frame (a stereo pair: once) is announced on ``sim/frame_time``, a TimeReference stamped
+with the frame's simulated time whose ``time_ref`` is the system clock's time as the image goes out:
+a command stamped with that frame can then be timed from the camera, the image transport included.
+
 TF (REP 105): the true poses of what moves go on /tf every frame under names of their own,
 ``ground_truth/<frame>`` (vs_common.tf.GROUND_TRUTH_PREFIX): the robot's own frames come from its
 driver's odometry and vs_drivers.robot_state, and a second parent would break their tree. What is fixed
@@ -46,7 +50,7 @@ from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.image import numpy_to_image
 from vs_runtime.interfaces import (
     Bool, CameraInfo, Clock, DiagnosticArray, Header, Image, JointState, Odometry, Point, Point32, PointStamped,
-    Polygon, PolygonStamped, TwistStamped, get_message)
+    Polygon, PolygonStamped, TimeReference, TwistStamped, get_message)
 from vs_common.params_util import declare_params
 from vs_common.tf import GROUND_TRUTH_PREFIX, StaticTransformBroadcaster, TransformBroadcaster
 from vs_runtime.ros import Node, QoSProfile, Time, run_node
@@ -139,6 +143,9 @@ class SimNode(Node):
         self.blackout = False
         self.create_subscription(Bool, "sim/camera_blackout", lambda m: setattr(self, "blackout", bool(m.data)), 10)
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
+        # each frame's wall time (time_ref, the system clock) as it goes out, stamped with its simulated
+        # time: what a latency from the camera to a command, transport included, is measured from
+        self.frame_time_pub = self.create_publisher(TimeReference, "sim/frame_time", 10)
         if self.cell is None and self.arm is None:
             self.image_pub = self.create_publisher(Image, "camera/image_raw", QoSProfile(depth=5))
             self.info_pub = self.create_publisher(CameraInfo, "camera/camera_info", QoSProfile(depth=5))
@@ -418,8 +425,15 @@ class SimNode(Node):
         self.truth_pub.publish(PolygonStamped(header=header, polygon=Polygon(
             points=[Point32(x=float(u), y=float(v), z=0.0) for u, v in truth])))
         self.info_pub.publish(camera_info_msg(self.camera, header))
-        self.image_pub.publish(numpy_to_image(rgb, "rgb8", header))
+        image = numpy_to_image(rgb, "rgb8", header)
+        self._publish_frame_time(header)
+        self.image_pub.publish(image)
         self.frames += 1
+
+    def _publish_frame_time(self, header) -> None:
+        wall = time.time_ns()
+        self.frame_time_pub.publish(TimeReference(
+            header=header, time_ref=Time(nanoseconds=wall).to_msg(), source="sim: frame published"))
 
     def _publish_stereo_frame(self, stamp) -> None:
         cell = self.cell
@@ -436,7 +450,10 @@ class SimNode(Node):
             header = Header(stamp=stamp, frame_id=frame)
             image_pub, info_pub = self.stereo_pubs[side]
             info_pub.publish(camera_info_msg(self.camera, header))
-            image_pub.publish(numpy_to_image(self._camera_image(rgb), "rgb8", header))
+            image = numpy_to_image(self._camera_image(rgb), "rgb8", header)
+            if side == "left":  # one time reference a pair: the left image goes out first
+                self._publish_frame_time(header)
+            image_pub.publish(image)
         self.frames += 1
 
     def _publish_stereo_ibvs_frame(self, stamp) -> None:
@@ -454,7 +471,10 @@ class SimNode(Node):
                 points=[Point32(x=float(u), y=float(v), z=0.0) for u, v in points])))
             image_pub, info_pub = self.stereo_pubs[side]
             info_pub.publish(camera_info_msg(self.camera, header))
-            image_pub.publish(numpy_to_image(self._camera_image(images[side]), "rgb8", header))
+            image = numpy_to_image(self._camera_image(images[side]), "rgb8", header)
+            if side == "left":  # one time reference a pair: the left image goes out first
+                self._publish_frame_time(header)
+            image_pub.publish(image)
         self.frames += 1
 
     def _report(self) -> None:
