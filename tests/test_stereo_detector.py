@@ -96,7 +96,7 @@ class Webcams:
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
-            if "stereo_detector" in status.name:
+            if status.name.startswith("stereo_detector"):
                 self.diagnostics.append({kv.key: kv.value for kv in status.values})
 
     def publish(self, left_bgr: np.ndarray, right_bgr: np.ndarray, left_ns: int, right_ns: int) -> None:

@@ -1,21 +1,9 @@
-"""diagnostic_msgs helpers: every node reports its health on /diagnostics the same way."""
+"""diagnostic_msgs helpers: every node reports its health on /diagnostics the same way.
+
+Defined in :mod:`vs_runtime.diagnostics`, since the runtime reports each node's cost there too.
+"""
 from __future__ import annotations
 
-OK, WARN, ERROR, STALE = 0, 1, 2, 3
-DIAGNOSTICS_TOPIC = "/diagnostics"
+from vs_runtime.diagnostics import DIAGNOSTICS_TOPIC, ERROR, OK, STALE, WARN, diagnostic_array
 
-
-def diagnostic_array(stamp, name: str, level: int, message: str, values: dict | None = None,
-                     hardware_id: str = ""):
-    """A DiagnosticArray with one status; ``level`` is OK, WARN, ERROR or STALE."""
-    from vs_runtime.interfaces import DiagnosticArray, DiagnosticStatus, KeyValue
-
-    if level not in (OK, WARN, ERROR, STALE):
-        raise ValueError(f"diagnostic level must be OK, WARN, ERROR or STALE, got {level}")
-    status = DiagnosticStatus(name=name, message=message, hardware_id=hardware_id,
-                              values=[KeyValue(key=str(k), value=str(v)) for k, v in (values or {}).items()])
-    # rclpy's byte fields take bytes, ours take ints; the class constants are right in either world
-    status.level = [DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE][level]
-    msg = DiagnosticArray(status=[status])
-    msg.header.stamp = stamp
-    return msg
+__all__ = ["DIAGNOSTICS_TOPIC", "ERROR", "OK", "STALE", "WARN", "diagnostic_array"]

@@ -9,6 +9,7 @@ from contextlib import contextmanager
 from typing import Callable, Iterator
 
 from vs_runtime.backend import use_rclpy
+from vs_runtime.cost import CostAccounting
 
 if use_rclpy():
     from vs_runtime.transport import apply_profiles
@@ -19,7 +20,7 @@ if use_rclpy():
     from rclpy.duration import Duration
     from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.node import Node
+    from rclpy.node import Node as _RuntimeNode
     from rclpy.parameter import Parameter
     from rclpy.qos import (
         DurabilityPolicy,
@@ -41,7 +42,6 @@ else:
         DurabilityPolicy,
         ExternalShutdownException,
         HistoryPolicy,
-        Node,
         Parameter,
         QoSProfile,
         ReliabilityPolicy,
@@ -56,9 +56,15 @@ else:
         spin_once,
         try_shutdown,
     )
+    from vs_runtime.embedded import Node as _RuntimeNode
 
     RUNTIME = "dds"
     _RUNTIME_CONFIG_ERRORS = ()  # the embedded runtime's are ValueErrors
+
+
+class Node(CostAccounting, _RuntimeNode):
+    """The runtime's Node, reporting what its callbacks cost on /diagnostics (vs_runtime.cost)."""
+
 
 # A latched topic (camera_info, static config): late joiners get the last sample, as in ROS 2.
 qos_profile_latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

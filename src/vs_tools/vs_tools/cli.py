@@ -8,6 +8,7 @@
     vs param list [NODE] | get NODE NAME | set NODE NAME VALUE | dump NODE   (rclpy nodes)
     vs calibrate stereo|camera-to-base [...]
     vs view [-n NS] [--port P] [--host H] [TOPIC_REGEX ...]   (live view in Foxglove)
+    vs top [--once] [--every S] [--bag DIR]                    (what each node costs)
 """
 from __future__ import annotations
 
@@ -327,6 +328,12 @@ def cmd_record(ns) -> int:
     return recorder_node.main(args)
 
 
+def cmd_top(ns) -> int:
+    from vs_tools import top
+
+    return top.main(ns.argv)
+
+
 def cmd_view(ns) -> int:
     from vs_tools import foxglove_view_node
 
@@ -547,6 +554,11 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--use-sim-time", action="store_true")
     v.set_defaults(func=cmd_view)
 
+    # its options are vs_tools.top's own: the rest of the line goes to it (main's passes_through)
+    tp = sub.add_parser("top", help="what each node costs: CPU, costliest callback, drops (live, or --bag DIR)",
+                        add_help=False)
+    tp.set_defaults(func=cmd_top, passes_through=True)
+
     be = sub.add_parser("bench", help="run the benchmarks of bench/")
     be.add_argument("names", nargs="*")
     be.set_defaults(func=cmd_bench)
@@ -554,7 +566,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ns = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    ns, rest = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
+    if rest and not getattr(ns, "passes_through", False):
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    ns.argv = rest
     return ns.func(ns)
 
 
