@@ -37,3 +37,10 @@
     control.fir.cutoff: 6.0                # Hz
     control.gravity_compensation: true
     control.hold_damping: 200.0            # N s/m per carriage while the target is not in view
+# The torque driver (vs_drivers.icaro_driver_node): what a site sets; the rest are the node's defaults.
+/**/icaro_driver:
+  ros__parameters:
+    backend: sim                           # sim | hardware
+    joints.effort_max: [600.0, 600.0, 600.0]  # N, saturation per carriage: robot.force_max, the drives' limit
+    board.host: 192.168.10.2               # the real-time board (backend hardware)
+    board.port: 9870

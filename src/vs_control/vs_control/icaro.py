@@ -27,6 +27,9 @@ from vs_control.joint_mapping import pseudo_inverse
 from vs_control.servo_task import ServoTask
 
 GRAVITY_E = np.array([0.0, 0.0, 9.81])  # z_e points down
+# The three actuated prismatic joints, carriage i on slideway i (row i of J), in the order of q and tau:
+# the names of joint_states and effort_cmd.
+JOINT_NAMES = ("carriage_1", "carriage_2", "carriage_3")
 
 
 def nearest_rotation(M: ArrayLike) -> np.ndarray:
