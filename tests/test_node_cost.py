@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import pytest
-from graph_helpers import OutputWatcher, spin_until
+from graph_helpers import OutputWatcher, private_env, spin_until
 
 TOPIC = "/cost_test/chat"
 SENT = 20
@@ -135,3 +135,10 @@ def test_drops_are_gaps_in_one_publishers_sequence_numbers_and_not_counted_for_s
     unsupported = SubscriptionCost("sub /u")
     unsupported.sequence(None)
     assert unsupported.values()[f"sub /u: {DROPS}"].startswith("not reported")
+
+
+def test_vs_top_on_a_graph_that_reports_nothing_says_so_and_fails():
+    # a private domain with nobody in it: the first report is waited for --wait s, then the reason
+    live = subprocess.run([sys.executable, "-m", "vs_tools.top", "--once", "--wait", "1"], env=private_env(),
+                          capture_output=True, text=True, timeout=60)
+    assert live.returncode == 1 and "no cost report on /diagnostics within 1 s" in live.stderr, live.stderr

@@ -98,7 +98,7 @@ def from_bag(bag: str) -> list[Row]:
     return [summarize(r) for r in reports.values()]
 
 
-def live(every: float, once: bool) -> int:
+def live(every: float, once: bool, wait: float) -> int:
     from vs_runtime.diagnostics import DIAGNOSTICS_TOPIC
     from vs_runtime.interfaces import DiagnosticArray
     from vs_runtime.ros import Node, init, spin_once, try_shutdown
@@ -109,21 +109,29 @@ def live(every: float, once: bool) -> int:
     reports: dict[str, list[NodeCost]] = {}
     node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda m: collect(m.status, reports, me), 100)
     try:
-        due = time.monotonic() + every
+        # a table covers ``every`` s of reports from the first one heard: discovery of a graph's nodes by a
+        # new participant takes seconds (Fast DDS announces itself every 3 s), which is not the graph's silence
+        due, silent_until = None, time.monotonic() + wait
         while True:
             spin_once(node, timeout_sec=0.1)
-            if time.monotonic() < due:
+            now = time.monotonic()
+            if due is None and reports:
+                due = now + every
+            if due is None:
+                if now >= silent_until:
+                    print(f"vs top: no cost report on {DIAGNOSTICS_TOPIC} within {wait:g} s", file=sys.stderr,
+                          flush=True)
+                    if once:
+                        return 1
+                    silent_until = now + wait
                 continue
-            if not reports:
-                print(f"vs top: no cost report on {DIAGNOSTICS_TOPIC} within {every:g} s", file=sys.stderr, flush=True)
-                if once:
-                    return 1
-            else:
-                print(table([summarize(r) for r in reports.values()]) + "\n", flush=True)
-                if once:
-                    return 0
-                # the next table covers what comes next, from each node's latest report on
-                reports = {name: r[-1:] for name, r in reports.items()}
+            if now < due:
+                continue
+            print(table([summarize(r) for r in reports.values()]) + "\n", flush=True)
+            if once:
+                return 0
+            # the next table covers what comes next, from each node's latest report on
+            reports = {name: r[-1:] for name, r in reports.items()}
             due += every
     except KeyboardInterrupt:
         return 0
@@ -139,11 +147,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--every", type=float, default=3.0, metavar="S",
                         help="seconds of reports per live table (default 3: every node reports once a second)")
     parser.add_argument("--once", action="store_true", help="live: print one table and exit")
+    parser.add_argument("--wait", type=float, default=10.0, metavar="S",
+                        help="live: seconds to wait for the first report before saying there is none (default 10)")
     ns = parser.parse_args(argv)
-    if not ns.every > 0:
-        parser.error(f"--every must be positive, got {ns.every}")
+    if not ns.every > 0 or not ns.wait > 0:
+        parser.error(f"--every and --wait must be positive, got {ns.every} and {ns.wait}")
     if ns.bag is None:
-        return live(ns.every, ns.once)
+        return live(ns.every, ns.once, ns.wait)
     from rosbags.rosbag2 import ReaderError
 
     try:
