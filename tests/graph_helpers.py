@@ -5,6 +5,7 @@ import fcntl
 import itertools
 import os
 import random
+import signal
 import subprocess
 import sys
 import tempfile
@@ -151,3 +152,22 @@ class NodeStarter:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+def stop_node_process(proc: subprocess.Popen, watch: OutputWatcher) -> str:
+    """SIGINT to a node still running; it must exit 0 without a traceback. Returns its whole output."""
+    assert proc.poll() is None, watch.text()  # nothing crashed
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=10) == 0, watch.text()
+    log = watch.text()
+    assert "Traceback" not in log, log
+    return log
+
+
+def close_hand_and_process(hand, proc: subprocess.Popen) -> None:
+    """End of a node test: the test's own node (``hand.node``) gone, the node process killed if it still runs."""
+    if hand is not None:
+        hand.node.destroy_node()
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()

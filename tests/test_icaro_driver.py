@@ -2,9 +2,7 @@
 process against the emulator (backend hardware) and a fake simulator (backend sim)."""
 from __future__ import annotations
 
-import os
 import random
-import signal
 import socket
 import struct
 import subprocess
@@ -14,7 +12,7 @@ import zlib
 import numpy as np
 import pytest
 
-from graph_helpers import OutputWatcher, private_env, spin_until, vs_command
+from graph_helpers import OutputWatcher, close_hand_and_process, spin_until, stop_node_process, vs_command
 from vs_control.icaro import JOINT_NAMES, IcaroRobot
 from vs_drivers import dspace_link as dl
 from vs_drivers.dspace_emulator import BoardEmulator
@@ -242,24 +240,6 @@ class Hand:
                           context=lambda: f"driver counts {self.counts}", period=0.005)
 
 
-@pytest.fixture(scope="module")
-def domain():
-    """A private DDS domain for the module; the test process joins it."""
-    from vs_runtime.ros import init, try_shutdown
-
-    env = private_env()
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ.update({k: env[k] for k in saved})
-    init(args=[])
-    yield env
-    try_shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
-
-
 def start_driver(env: dict, namespace: str, *params: str) -> tuple[subprocess.Popen, OutputWatcher]:
     args = ["--ros-args", "-r", f"__ns:={namespace}", "-p", "use_sim_time:=false"]
     for p in params:
@@ -271,25 +251,10 @@ def start_driver(env: dict, namespace: str, *params: str) -> tuple[subprocess.Po
     return proc, watch
 
 
-def stop_driver(proc: subprocess.Popen, watch: OutputWatcher) -> None:
-    assert proc.poll() is None, watch.text()  # nothing crashed
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=10) == 0, watch.text()
-    assert "Traceback" not in watch.text(), watch.text()
-
-
-def _close(hand: Hand | None, proc: subprocess.Popen) -> None:
-    if hand is not None:
-        hand.node.destroy_node()
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
-
-
-def test_driver_saturates_brakes_on_watchdog_and_e_stop_and_guards_the_gripper_over_udp(domain):
+def test_driver_saturates_brakes_on_watchdog_and_e_stop_and_guards_the_gripper_over_udp(joined_domain):
     board = BoardEmulator(ROBOT, Q0, rate_hz=BOARD_RATE).start()
     host, port = board.address
-    proc, watch = start_driver(domain, "/icaro", "backend:=hardware", f"board.host:={host}", f"board.port:={port}",
+    proc, watch = start_driver(joined_domain, "/icaro", "backend:=hardware", f"board.host:={host}", f"board.port:={port}",
                                f"board.rate:={LINK_RATE}", f"board.max_reply_age:={REPLY_AGE}",
                                f"backend_timeout:={SILENCE}", "max_command_age:=2.0")
     hand = None
@@ -348,10 +313,10 @@ def test_driver_saturates_brakes_on_watchdog_and_e_stop_and_guards_the_gripper_o
         board.set_silent(False)
         hand.spin_until(lambda: not board.snapshot().braked, 3.0, "it answers again: fresh commands move it",
                         every=hold)
-        stop_driver(proc, watch)
+        stop_node_process(proc, watch)
         assert board.snapshot().braked  # the exit brakes
     finally:
-        _close(hand, proc)
+        close_hand_and_process(hand, proc)
         board.stop()
 
 
@@ -382,8 +347,8 @@ class FakeSim:
                                     effort=[0.0] * 3))
 
 
-def test_sim_backend_drives_a_fake_sim(domain):
-    proc, watch = start_driver(domain, "/icarosim", "backend:=sim")
+def test_sim_backend_drives_a_fake_sim(joined_domain):
+    proc, watch = start_driver(joined_domain, "/icarosim", "backend:=sim")
     hand = None
     try:
         hand = Hand("/icarosim", "test_icaro_sim_hand")
@@ -399,7 +364,7 @@ def test_sim_backend_drives_a_fake_sim(domain):
         hand.spin_until(lambda: sim.efforts[-1] == [0.0] * 3, 1.0, "and zeroes the efforts")
         hand.spin_until(lambda: sim.gripper and sim.gripper[-1] is True, 3.0, "the gripper closes",
                         every=lambda: hand.grip(True))
-        stop_driver(proc, watch)
+        stop_node_process(proc, watch)
         assert sim.brakes[-1] is True
     finally:
-        _close(hand, proc)
+        close_hand_and_process(hand, proc)

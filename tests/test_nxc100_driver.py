@@ -7,15 +7,13 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import signal
 import subprocess
 import time
 
 import numpy as np
 import pytest
 
-from graph_helpers import OutputWatcher, private_env, spin_for, spin_until, vs_command
+from graph_helpers import OutputWatcher, close_hand_and_process, spin_for, spin_until, stop_node_process, vs_command
 from vs_control.hp3jc import Hp3jc, UnreachableError
 from vs_drivers import hses
 from vs_drivers.hses_emulator import HsesEmulator
@@ -146,48 +144,12 @@ def start_driver(env: dict, namespace: str, *params: str) -> tuple[subprocess.Po
     return proc, OutputWatcher(proc)
 
 
-def stop_driver(proc: subprocess.Popen, watch: OutputWatcher) -> str:
-    assert proc.poll() is None, watch.text()  # nothing crashed
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=10) == 0, watch.text()
-    log = watch.text()
-    assert "Traceback" not in log, log
-    return log
-
-
-def _close(hand, proc: subprocess.Popen) -> None:
-    """End of a driver test: the test's node gone, the driver process killed if it still runs."""
-    if hand is not None:
-        hand.node.destroy_node()
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
-
-
 @pytest.fixture(scope="module")
-def domain():
-    """A private DDS domain for the module; the test process joins it."""
-    from vs_runtime.ros import init, try_shutdown
-
-    env = private_env()
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ.update({k: env[k] for k in saved})
-    init(args=[])
-    yield env
-    try_shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
-
-
-@pytest.fixture(scope="module")
-def cabinet(domain):
+def cabinet(joined_domain):
     """(emulator, hand, driver process, its output) of the driver with backend:=hardware in /nxc100."""
     emulator = RecordingEmulator(max_pulse_rate=ARM.qd_max * PPR).start()
     host, port = emulator.address
-    proc, watch = start_driver(domain, "/nxc100", "backend:=hardware", f"hses.host:={host}", f"hses.port:={port}",
+    proc, watch = start_driver(joined_domain, "/nxc100", "backend:=hardware", f"hses.host:={host}", f"hses.port:={port}",
                                f"hses.timeout:={HSES_TIMEOUT}", f"hses.retries:={HSES_RETRIES}")
     hand = None
     try:
@@ -196,7 +158,7 @@ def cabinet(domain):
         hand.spin_until(lambda: hand.last() == (0, "idle") and hand.joints is not None, 15.0, "the driver reports")
         yield emulator, hand, proc, watch
     finally:
-        _close(hand, proc)
+        close_hand_and_process(hand, proc)
         emulator.stop()
 
 
@@ -424,7 +386,7 @@ def test_a_dropped_link_is_reported_and_recovers(cabinet):
 def test_shutdown_stops_the_cabinet_with_the_servo_off(cabinet):
     emulator, hand, proc, watch = cabinet
     assert emulator.status().servo_on
-    log = stop_driver(proc, watch)
+    log = stop_node_process(proc, watch)
     assert not emulator.status().servo_on
     assert "could not leave the arm stopped" not in log
 
@@ -474,8 +436,8 @@ class FakeSim:
         self._pub.publish(msg)
 
 
-def test_sim_backend_drives_a_fake_sim_one_move_at_a_time(domain):
-    proc, watch = start_driver(domain, "/nxc100sim", "backend:=sim")
+def test_sim_backend_drives_a_fake_sim_one_move_at_a_time(joined_domain):
+    proc, watch = start_driver(joined_domain, "/nxc100sim", "backend:=sim")
     hand = None
     try:
         assert watch.wait_for(lambda line: "backend sim" in line, START_TIMEOUT), watch.text()
@@ -514,6 +476,6 @@ def test_sim_backend_drives_a_fake_sim_one_move_at_a_time(domain):
         hand.goal(far)
         hand.idle_after(done + 1, 4.0, "the goal is reached after the release")
         assert np.allclose(sim.q, ARM.ikine(far))
-        stop_driver(proc, watch)
+        stop_node_process(proc, watch)
     finally:
-        _close(hand, proc)
+        close_hand_and_process(hand, proc)
