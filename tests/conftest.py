@@ -12,6 +12,19 @@ for manifest in sorted((ROOT / "src").glob("*/package.xml")):
 import pytest  # noqa: E402
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _no_dead_fastdds_memory():
+    """The suite kills nodes on purpose (SIGKILL leaves a Fast DDS participant's 16 MiB segment behind):
+    what dead participants left is removed before and after it, or a few runs fill the machine's memory."""
+    from vs_runtime.fastdds_shm import SHM_DIR, remove_zombies
+
+    if SHM_DIR.is_dir():
+        remove_zombies()
+    yield
+    if SHM_DIR.is_dir():
+        remove_zombies()
+
+
 @pytest.fixture
 def start_node(monkeypatch):
     """graph_helpers.NodeStarter: node processes of the test, killed at its end if still running."""

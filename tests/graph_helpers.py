@@ -149,9 +149,7 @@ class NodeStarter:
 
     def close(self) -> None:
         for proc in self.procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            end_process(proc)
 
 
 def stop_node_process(proc: subprocess.Popen, watch: OutputWatcher) -> str:
@@ -164,10 +162,20 @@ def stop_node_process(proc: subprocess.Popen, watch: OutputWatcher) -> str:
     return log
 
 
+def end_process(proc: subprocess.Popen) -> None:
+    """A node process that still runs is killed, and what killed Fast DDS participants left in shared
+    memory (16 MiB each, vs_runtime.fastdds_shm) is removed once it is old enough to be sure of."""
+    from vs_runtime.fastdds_shm import SHM_DIR, remove_zombies
+
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    if SHM_DIR.is_dir():
+        remove_zombies()
+
+
 def close_hand_and_process(hand, proc: subprocess.Popen) -> None:
     """End of a node test: the test's own node (``hand.node``) gone, the node process killed if it still runs."""
     if hand is not None:
         hand.node.destroy_node()
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
+    end_process(proc)

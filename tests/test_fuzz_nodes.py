@@ -462,7 +462,7 @@ def test_marco_kinematics_ramps_from_rest_and_stops_at_once(fuzz):
             _first_after(base, 0, _stamp_key, key), _first_after(head, 0, _stamp_key, key))
         return f.good(feat_pub, msg, got, "features", resend=10.0)
 
-    def ramp(points=SEEN) -> list[np.ndarray]:
+    def ramp(points) -> list[np.ndarray]:
         """Answers to the same features until they stop changing: the ramp to q*."""
         answers = [answer(points)]
         while len(answers) < 3 or not np.allclose(answers[-1], answers[-2], rtol=1e-9, atol=1e-12):
@@ -470,33 +470,34 @@ def test_marco_kinematics_ramps_from_rest_and_stops_at_once(fuzz):
             answers.append(answer(points))
         return answers
 
+    from vs_control.marco_kinematics import MarcoParams
+    from vs_control.marco_kinematics_node import REST_AFTER
+
+    # a step from rest is at most the base's accelerations times the longest gap taken as a step
+    # (REST_AFTER), however long the node took between two frames: the target far off asks more than that
+    step = np.array([MarcoParams.v_accel_max, MarcoParams.w_accel_max]) * REST_AFTER
+    far = DESIRED.mean(axis=0) + 0.6 * (DESIRED - DESIRED.mean(axis=0))  # the target far off: drive ahead
     # camera_info and joint states are in once a frame gets a moving answer; an invalid frame then stops it
-    f.spin_until(lambda: not _finite_zero(list(answer(SEEN))), 10.0, "a moving command")
-    assert _finite_zero(list(answer(SEEN[:3])))
-    first = ramp()
+    f.spin_until(lambda: not _finite_zero(list(answer(far))), 10.0, "a moving command")
+    assert _finite_zero(list(answer(far[:3])))
+    first = ramp(far)
     q_star = first[-1]
     assert np.all(np.abs(q_star) > 1e-6), f"every joint moves for these features: {q_star}"
+    # the largest share of q* one step from rest can give: below 1, or q* would tell nothing
+    one_step = min(float(step[j] / abs(q_star[j])) for j in (0, 1))
+    assert one_step < 1.0, f"q* {q_star} is within one step: it would tell nothing"
     for attempt in range(2):
         shares = [float(a @ q_star / (q_star @ q_star)) for a in first]
         for a, share in zip(first, shares):
             assert a == pytest.approx(share * q_star, rel=1e-6, abs=1e-9), "the head is out of step with the base"
         assert all(0.0 <= s1 <= s2 + 1e-9 for s1, s2 in zip(shares, shares[1:])), f"not a ramp up: {shares}"
-        assert len(shares) > 3 and shares[0] < 0.5, f"no ramp: shares {shares[:5]}"
+        assert shares[0] <= one_step + 1e-9, f"no ramp from rest: shares {shares[:5]}, one step {one_step:.3f}"
         # an invalid frame (3 points): the null command at once, then the ramp starts again from rest
-        assert _finite_zero(list(answer(SEEN[:3])))
-        first = ramp()
+        assert _finite_zero(list(answer(far[:3])))
+        first = ramp(far)
         assert first[-1] == pytest.approx(q_star, rel=1e-6)
     # odometry of a base held still (a driver holding it at start): each command is one step from rest,
-    # however many frames ask for more, where from the last command alone they reached q*; the step is at
-    # most the base's accelerations times the longest gap taken as a step (REST_AFTER)
-    from vs_control.marco_kinematics import MarcoParams
-    from vs_control.marco_kinematics_node import REST_AFTER
-
-    step = np.array([MarcoParams.v_accel_max, MarcoParams.w_accel_max]) * REST_AFTER
-    far = DESIRED.mean(axis=0) + 0.6 * (DESIRED - DESIRED.mean(axis=0))  # the target far off: drive ahead
-    answer(far[:3])
-    q_far = ramp(far)[-1]
-    assert np.any(np.abs(q_far[:2]) > 1.5 * step), f"q* {q_far} is within one step: it would tell nothing"
+    # however many frames ask for more, where from the last command alone they reached q*
     odom_pub = f.publisher(Odometry, "odom")
     f.stream(lambda: odom_pub.publish(Odometry()), 0.02)
     f.spin_until(lambda: odom_pub.get_subscription_count() > 0, 5.0, "the node reads odom")
