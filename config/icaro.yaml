@@ -37,6 +37,9 @@
     control.fir.cutoff: 6.0                # Hz
     control.gravity_compensation: true
     control.hold_damping: 200.0            # N s/m per carriage while the target is not in view
+    # the torque loop of the graph (vs_control.icaro_torque_loop): a vision sample older than this (by its
+    # stamp) no longer drives the robot, which then holds (zero force, brakes): 3 frames at 30 fps
+    vision.max_age: 0.1
 # The torque driver (vs_drivers.icaro_driver_node): what a site sets; the rest are the node's defaults.
 /**/icaro_driver:
   ros__parameters:

@@ -28,10 +28,7 @@ GRAPHS = sorted((CONFIG / "launch").glob("*.launch.yaml"))
 RUNTIME_PARAMETERS = {"use_sim_time"}  # every node's, declared by the runtime
 
 # Files no launch file lists, and the programs that read them instead of a node.
-WITHOUT_GRAPH = {
-    "icaro.yaml": "vs_sim.icaro_loop (IcaroScenario.load): I.Ca.Ro. runs as a loop, with no ROS graph",
-    "icaro_sim.yaml": "vs_sim.icaro_loop (IcaroScenario.load)",
-}
+WITHOUT_GRAPH: dict[str, str] = {}
 # Keys of a node's section that a program other than the node reads: (file, pattern) -> (module, keys).
 READ_BESIDE_THE_NODE = {
     ("stereo_ibvs_sim.yaml", "/**/sim"): ("vs_sim.kinematic_servo",

@@ -13,36 +13,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.signal import firwin
 from scipy.spatial.transform import Rotation
 
 from vs_common.camera_model import PinholeCamera
 from vs_common.config_files import config_dir
 from vs_runtime.rosargs import load_params_file
-from vs_control.icaro import IcaroRobot, ImagePD, PositionPD, check_rotation
+from vs_control.icaro import IcaroRobot, check_rotation
+from vs_control.icaro_torque_loop import FirFilter, camera_from_params, make_law
 from vs_perception.pose import circle_points, square_centre, target_pose
 
 CONFIG = config_dir()
 
 
-class FirFilter:
-    """Causal FIR low-pass of a vector signal (taps from scipy.signal.firwin), primed with its first sample."""
-
-    def __init__(self, taps: int, cutoff_hz: float, rate_hz: float) -> None:
-        if taps < 1 or taps % 2 == 0:
-            raise ValueError(f"FIR taps must be a positive odd number, got {taps}")
-        self.h = np.array([1.0]) if taps == 1 else firwin(taps, cutoff_hz, fs=rate_hz)
-        self.window: deque[np.ndarray] = deque(maxlen=taps)
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if not self.window:
-            self.window.extend([x] * self.window.maxlen)
-        self.window.append(x)
-        return np.tensordot(self.h[::-1], np.array(self.window), axes=1)
-
-    def reset(self) -> None:
-        self.window.clear()
+def scenario_parameters(config: Path = CONFIG) -> dict:
+    """The simulator's flat I.Ca.Ro. parameters as the two files give them."""
+    return {**load_params_file(config / "icaro.yaml", "/icaro/sim"),
+            **load_params_file(config / "icaro_sim.yaml", "/icaro/sim")}
 
 
 @dataclass(frozen=True)
@@ -59,8 +45,11 @@ class IcaroScenario:
 
     @classmethod
     def load(cls, config: Path = CONFIG) -> "IcaroScenario":
-        p = {**load_params_file(config / "icaro.yaml", "/icaro/sim"), **load_params_file(config / "icaro_sim.yaml",
-                                                                                        "/icaro/sim")}
+        return cls.from_params(scenario_parameters(config))
+
+    @classmethod
+    def from_params(cls, p: dict) -> "IcaroScenario":
+        """From the flat parameters of config/icaro.yaml and config/icaro_sim.yaml (the simulator's)."""
         side = float(p["target.side"])
         yaw = Rotation.from_euler("z", p["target.yaw_deg"], degrees=True).as_matrix()
         # the target frame: origin on one circle, x and y along the square's sides, z_o up (out of the table,
@@ -69,9 +58,8 @@ class IcaroScenario:
         R_f_o = yaw @ np.diag([1.0, -1.0, -1.0])
         centre = np.asarray(p["target.center"], float)
         points = (corners - [side / 2, side / 2, 0.0]) @ R_f_o.T + centre
-        camera = PinholeCamera(int(p["camera.width"]), int(p["camera.height"]), float(p["camera.fx"]),
-                               float(p["camera.fy"]), float(p["camera.cx"]), float(p["camera.cy"]))
-        return cls(IcaroRobot.from_params(p), camera, check_rotation(p["camera.R_e_c"], "camera.R_e_c", 1e-6),
+        return cls(IcaroRobot.from_params(p), camera_from_params(p),
+                   check_rotation(p["camera.R_e_c"], "camera.R_e_c", 1e-6),
                    check_rotation(p["camera.R_e_c_true"], "camera.R_e_c_true", 1e-6),
                    np.asarray(p["camera.position_e"], float), points, side, np.asarray(p["start.q"], float), p)
 
@@ -111,20 +99,12 @@ def simulate(scenario: IcaroScenario, law: str | None = None, duration: float = 
     p = {**scenario.params, **overrides}
     law = law or p["control.law"]
     robot, cam = scenario.robot, scenario.camera
-    R_e_c = check_rotation(p["camera.R_e_c"], "camera.R_e_c", 1e-4)
     rng = np.random.default_rng(seed) if seed is not None else None
     dt, frame_dt = 1.0 / float(p["control.rate"]), 1.0 / float(p["camera.rate"])
     latency = float(p["camera.latency"])
-    g_comp = bool(p["control.gravity_compensation"])
     hold_damping = float(p["control.hold_damping"])
-    if law == "pbvs":
-        ctrl = PositionPD(robot, R_e_c, p["control.t_d"], p["control.pbvs.kp"], p["control.pbvs.kd"], g_comp)
-    elif law == "ibvs":
-        s_d, z_d = scenario.desired_features()
-        ctrl = ImagePD(robot, R_e_c, s_d, z_d, p["control.ibvs.kp"], p["control.ibvs.kd"], g_comp,
-                      p["control.ibvs.mapping"])
-    else:
-        raise ValueError(f"control.law must be 'pbvs' or 'ibvs', got {law!r}")
+    s_d, z_d = scenario.desired_features() if law == "ibvs" else (None, None)
+    ctrl = make_law(p, robot, law, s_d, z_d)
     fir = FirFilter(int(p["control.fir.taps"]), float(p["control.fir.cutoff"]), float(p["camera.rate"]))
     q, q_dot = scenario.q0.astype(float).copy(), np.zeros(3)
     pending: deque[tuple[float, np.ndarray | None]] = deque()  # (time it reaches the controller, measurement)

@@ -54,6 +54,7 @@ class IcaroBody:
             pb.setJointMotorControl2(self.body, j, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c)
         self.reset(q0)
         self.applied = np.zeros(3)
+        self.braked = False
 
     def reset(self, q: ArrayLike, q_dot: ArrayLike | None = None) -> None:
         q = np.asarray(q, float)
@@ -73,6 +74,15 @@ class IcaroBody:
         pb.setJointMotorControlArray(self.body, [0, 1, 2], pb.TORQUE_CONTROL,
                                      forces=(tau - self.robot.friction * q_dot).tolist(),
                                      physicsClientId=self.world.client)
+
+    def brake(self, on: bool) -> None:
+        """The carriages' brakes: a zero-velocity motor as strong as the drives (on), or none (off)."""
+        on = bool(on)
+        if on != self.braked:  # motor settings persist in pybullet: set on change only
+            self.braked = on
+            force = self.robot.force_max.tolist() if on else [0.0] * 3
+            pb.setJointMotorControlArray(self.body, [0, 1, 2], pb.VELOCITY_CONTROL, targetVelocities=[0.0] * 3,
+                                         forces=force, physicsClientId=self.world.client)
 
     def platform_pose_world(self) -> np.ndarray:
         """F_e in the world: at O_q + R_WORLD_E J^T q, with F_e's constant orientation."""

@@ -11,7 +11,20 @@ of joint targets (position, rad) and joint speeds (velocity, rad/s, > 0)) and ``
 arm with the parallel stereo rig on its flange before the 5-point target, seed 003: ``left/`` and
 ``right/image_raw`` and ``camera_info``, ``sim/joint_states`` every step, the true projections on
 ``ground_truth/left_features`` and ``ground_truth/right_features`` and the rig's pose on /tf every
-frame; takes joint velocities on ``sim/joint_velocity``, a JointState of rates, rad/s).
+frame; takes joint velocities on ``sim/joint_velocity``, a JointState of rates, rad/s) and ``icaro``
+(the I.Ca.Ro. platform, seed 002, at a 1 ms physics step under carriage forces and brakes, its
+eye-in-hand camera at ``camera.rate``: publishes ``camera/image_raw`` and ``camera_info``, the true
+projections on ``ground_truth/features``, the camera's and the platform's true poses on /tf and
+``sim/joint_states`` (every frame; every step with ``torque_loop.host`` driver, whose icaro_driver
+needs them). The forces come from the torque loop (vs_sim.icaro_cell): with ``torque_loop.host`` sim it
+runs here every step on ``features`` (IBVS) or ``target/point`` (PBVS) and hears ``e_stop``, and a
+PBVS frame is answered once p4p_pose has answered it (or cvs has lost the pattern, to which p4p_pose
+says nothing); with driver it takes ``sim/joint_effort`` and the latched ``sim/brakes`` and
+``sim/gripper`` of icaro_driver. Its /diagnostics say why the loop holds, how many force commands it
+applied per simulated and per wall second, and the platform's distance from the grasp. With the loop
+here, /clock goes out once a frame (no node then needs a finer clock), and in lockstep the physics
+runs on after a frame for as long as the loop would not yet use its answer (camera.latency), beside
+the graph's work on it).
 
 Every camera frame (a stereo pair: once) is announced on ``sim/frame_time``, a TimeReference stamped
 with the frame's simulated time whose ``time_ref`` is the system clock's time as the image goes out:
@@ -43,6 +56,7 @@ from __future__ import annotations
 import math
 import time
 
+import cv2
 import numpy as np
 
 from vs_common.camera_model import PinholeCamera, camera_info_msg
@@ -53,13 +67,18 @@ from vs_runtime.interfaces import (
     Polygon, PolygonStamped, TimeReference, TwistStamped, get_message)
 from vs_common.params_util import declare_params
 from vs_common.tf import GROUND_TRUTH_PREFIX, StaticTransformBroadcaster, TransformBroadcaster
-from vs_runtime.ros import Node, QoSProfile, Time, run_node
+from vs_runtime.ros import Node, QoSProfile, Time, qos_profile_latched, run_node
 from vs_common.transforms import invert, quaternion, transform_points, transform_stamped_msg
 from vs_control.marco_kinematics import MarcoKinematics, MarcoParams
+from vs_control.icaro import JOINT_NAMES as ICARO_JOINTS
+from vs_control.icaro_torque_loop import TorqueLoop
 from vs_control.robot_description import RIG_FRAME, rig_camera_frame
+from vs_drivers.guarded_driver import subscribe_e_stop
 from vs_sim import nxc100_scene as nxc
 from vs_sim.camera_noise import SensorNoise
 from vs_sim.hp3jc_model import JOINT_NAMES
+from vs_sim.icaro_cell import HOSTS, IcaroCell
+from vs_sim.icaro_loop import IcaroScenario, scenario_parameters
 from vs_sim.lockstep import FREE_RUNNING, LockstepGate
 from vs_sim.pioneer import PioneerSim, PioneerSimParams
 from vs_sim.scenes import BlobTarget, BlobTargetParams, StaticCamera, StaticCameraParams
@@ -90,7 +109,16 @@ MARCO = {**TARGET, "robot.x": 0.0, "robot.y": 0.0, "robot.theta": 0.0, "robot.pa
 NXC100 = {"camera.period": 0.1, **nxc.Nxc100Params.parameter_defaults()}
 # camera.period: the seed's video rate (30 Hz; with time_step 1/300 s a whole number of steps)
 STEREO_IBVS = {"camera.period": 1.0 / 30.0, **StereoArmParams.parameter_defaults()}
-SCENES = {"blobs": BLOBS, "marco": MARCO, "nxc100": NXC100, "stereo_ibvs": STEREO_IBVS}
+# config/icaro.yaml and config/icaro_sim.yaml are the scene's defaults (the loop outside the graph reads
+# them too), the frames at camera.rate (1/30 s is no whole number of 1 ms steps: each frame on the step
+# nearest its time). The camera is monochrome (mono8), as an industrial one on the seed's NI CVS is: a third
+# of rgb8's bytes to build, send and read, a frame's largest cost after rendering
+ICARO = {**{k: v for k, v in scenario_parameters().items() if k not in ("use_sim_time", "scene")},
+         "time_step": 0.001, "robot.base_position": [0.0, 0.0, 1.3], "torque_loop.host": "sim",
+         "camera.encoding": "mono8"}
+SCENES = {"blobs": BLOBS, "marco": MARCO, "nxc100": NXC100, "stereo_ibvs": STEREO_IBVS, "icaro": ICARO}
+FEATURES_ANSWER = "features:geometry_msgs/msg/PolygonStamped"
+POINT_ANSWER = "target/point:geometry_msgs/msg/PointStamped"
 
 
 class SimNode(Node):
@@ -99,18 +127,27 @@ class SimNode(Node):
         if self.get_parameter("use_sim_time").value:
             raise ValueError("the simulator is the clock (/clock): it cannot run on simulated time; "
                              "give it use_sim_time:=false (a /** parameter file section set it true)")
-        p = declare_params(self, COMMON)
-        scene = p["scene"]
+        scene = self.declare_parameter("scene", COMMON["scene"]).value
         if scene not in SCENES:
             raise ValueError(f"unknown scene {scene!r}: expected one of {sorted(SCENES)}")
-        p.update(declare_params(self, SCENES[scene]))
+        # a scene's defaults replace the common ones (the I.Ca.Ro. camera, its step)
+        p = {"scene": scene, **declare_params(self, {k: v for k, v in {**COMMON, **SCENES[scene]}.items()
+                                                      if k != "scene"})}
         self.p = p
         # the NXC-100 cell lays its own (textured) floor
         self.world = SimWorld(p["time_step"], p["renderer"], ground=scene != "nxc100")
         self.camera = PinholeCamera(p["camera.width"], p["camera.height"], p["camera.fx"], p["camera.fy"],
                                     p["camera.cx"], p["camera.cy"])
         self.noise = SensorNoise(p["camera.noise_std"], p["seed"])
-        self.target = self.rig = self.robot = self.cell = self.arm = None
+        self.target = self.rig = self.robot = self.cell = self.arm = self.icaro = None
+        self.scene_answers: list[str] = []  # lockstep entries the scene's own controller adds
+        # lockstep entries whose answers the scene's own subscriptions take: the frame counts as answered
+        # once the controller here has the sample, not when another reader of the topic has it
+        self.scene_subs: dict = {}
+        # steps a frame's answer may take before the controller here needs it (its vision delay): the
+        # physics runs on meanwhile, beside the graph's work on the frame
+        self.answer_lead = 0
+        self.answer_deadline = 0
         if scene in ("blobs", "marco"):
             self.target = BlobTarget(self.world, BlobTargetParams(
                 tuple(p["target.center"]), p["target.board_size"], p["target.spacing"], p["target.disc_radius"]))
@@ -118,6 +155,8 @@ class SimNode(Node):
             self._init_nxc100(p)
         elif scene == "stereo_ibvs":
             self._init_stereo_ibvs(p)
+        elif scene == "icaro":
+            self._init_icaro(p)
         elif scene == "blobs":
             self.rig = StaticCamera(StaticCameraParams(
                 tuple(p["camera.position"]), tuple(p["camera.look_at"]), p["camera.roll_amplitude_deg"],
@@ -131,10 +170,16 @@ class SimNode(Node):
             self.create_subscription(JointState, "sim/pan_tilt/cmd", self._on_head_cmd, 10)
             self.odom_pub = self.create_publisher(Odometry, "sim/odom", 10)
             self.joints_pub = self.create_publisher(JointState, "sim/joint_states", 10)
-        steps = p["camera.period"] / p["time_step"]
-        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
-            raise ValueError(f"camera.period {p['camera.period']} must be a whole number of time_step {p['time_step']}")
-        self.steps_per_frame = int(round(steps))
+        self.frame_period = p["camera.period"] if "camera.period" in p else 1.0 / p["camera.rate"]
+        self.frame_steps = self.frame_period / p["time_step"]  # each frame on the step nearest its time
+        if not self.frame_steps >= 1 - 1e-9:
+            raise ValueError(f"the camera period {self.frame_period} s is shorter than time_step {p['time_step']}")
+        self.steps_per_frame = math.ceil(self.frame_steps - 1e-9)
+        self.frame_slots = 1  # frames scheduled so far
+        self.next_frame_step = round(self.frame_steps)
+        # /clock every physics step; with the I.Ca.Ro. torque loop here, every frame: no node then runs on a
+        # finer clock than the camera's, and 1000 clock messages per simulated second cost each of them
+        self.clock_every_step = self.icaro is None or self.icaro.loop is None
         self.step_count = 0
         self.frames = 0
         self.graph_present = False  # lockstep: set once every camera topic has a reader
@@ -155,9 +200,14 @@ class SimNode(Node):
         self.tf_static.send(self._fixed_transforms())
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.lockstep = [entry for entry in p["lockstep.topics"] if entry]
+        if self.lockstep:  # a frame is answered once the controller here has its inputs
+            self.lockstep = list(dict.fromkeys(self.lockstep + self.scene_answers))
         self.gate = LockstepGate(self.lockstep, p["lockstep.timeout"]) if self.lockstep else None
         self.answer_subs: list = []
         for entry in self.lockstep:
+            if entry in self.scene_subs:
+                self.answer_subs.append(self.scene_subs[entry])
+                continue
             topic, _, type_name = entry.partition(":")
             if not type_name:
                 raise ValueError(f"lockstep.topics entry {entry!r}: expected 'topic:pkg/msg/Type'")
@@ -179,7 +229,7 @@ class SimNode(Node):
         self.frame_work = 0.0
         self.get_logger().info(
             f"scene {scene}, renderer {self.world.renderer}, camera {self.camera.width}x{self.camera.height} "
-            f"every {p['camera.period']} s, lockstep on {self.lockstep or 'nothing'}")
+            f"every {self.frame_period:.4g} s, lockstep on {self.lockstep or 'nothing'}")
 
     def _fixed_transforms(self) -> list:
         world, stamp = self.p["world_frame"], self._sim_time().to_msg()
@@ -224,6 +274,100 @@ class SimNode(Node):
         self._make_stereo_publishers()
         q0 = np.degrees(self.arm.q_start).round(1).tolist()
         self.get_logger().info(f"stereo_ibvs: arm at {q0} deg, target {self.arm.points_world.mean(axis=0).round(3)}")
+
+    def _init_icaro(self, p: dict) -> None:
+        host = p["torque_loop.host"]
+        if host not in HOSTS:
+            raise ValueError(f"torque_loop.host must be one of {HOSTS}, got {host!r}")
+        scenario = IcaroScenario.from_params(p)
+        self.camera = scenario.camera
+        # the vision unit's processing and serial link take camera.latency: in lockstep, simulated time
+        # stands still while the graph works, so the loop here adds it
+        loop = TorqueLoop.from_params({**p, "vision.delay": p["camera.latency"]}) if host == "sim" else None
+        self.icaro = IcaroCell(self.world, scenario, p["robot.base_position"], loop)
+        self.target = self.icaro.target
+        self.commands = self.refused = 0
+        self.gripper_closed: bool | None = None
+        self.e_stop_on = False
+        self.joints_pub = self.create_publisher(JointState, "sim/joint_states", 10)
+        self.torque_window = (time.monotonic(), 0.0, 0)  # wall, sim time, commands at the report period's start
+        if loop is None:
+            self.create_subscription(JointState, "sim/joint_effort", self._on_joint_effort, 10)
+            self.create_subscription(Bool, "sim/brakes", self._on_brakes, qos_profile_latched)
+            self.create_subscription(Bool, "sim/gripper", lambda m: setattr(self, "gripper_closed", bool(m.data)),
+                                     qos_profile_latched)
+        else:
+            self.scene_subs[FEATURES_ANSWER] = self.create_subscription(
+                PolygonStamped, "features", self._on_icaro_features, 10)
+            if loop.law == "pbvs":
+                self.scene_subs[POINT_ANSWER] = self.create_subscription(
+                    PointStamped, "target/point", self._on_icaro_point, 10)
+                self.scene_answers.append(POINT_ANSWER)
+            self.answer_lead = math.ceil(loop.delay / p["time_step"] - 1e-9)
+            self.e_stop_watch = subscribe_e_stop(self, self._on_e_stop)
+        self.get_logger().info(f"icaro: torque loop in the {host}"
+                               + (f", {loop.law}, vision delay {loop.delay} s" if loop else "")
+                               + f", platform at q = {scenario.q0.tolist()}")
+
+    def _on_e_stop(self, msg: Bool) -> None:
+        self.e_stop_on = bool(msg.data)
+        self._hold_for_e_stop()
+
+    def _hold_for_e_stop(self) -> None:
+        """The loop here holds under the e-stop, and until its state is known, as a driver does."""
+        known = self.e_stop_watch.known()
+        self.icaro.loop.set_e_stop(self.e_stop_on or not known, "e-stop" if known else "e-stop state not known yet")
+
+    def _on_icaro_features(self, msg: PolygonStamped) -> None:
+        loop, stamp = self.icaro.loop, msg.header.stamp
+        self.e_stop_watch.start.commanded()  # the graph is discovered: the e-stop's wait may run out
+        points = [(pt.x, pt.y) for pt in msg.polygon.points]
+        if len(points) != 4:
+            loop.vision(_seconds(stamp), None)
+            if self.gate is not None and POINT_ANSWER in self.lockstep:
+                # p4p_pose says nothing to a lost pattern: the frame is answered all the same
+                self.gate.answer(POINT_ANSWER, stamp.sec * 1_000_000_000 + stamp.nanosec)
+        elif loop.law == "ibvs":
+            self._take_vision(stamp, points)
+        self._answered(FEATURES_ANSWER, msg)
+
+    def _on_icaro_point(self, msg: PointStamped) -> None:
+        self._take_vision(msg.header.stamp, [msg.point.x, msg.point.y, msg.point.z])
+        self._answered(POINT_ANSWER, msg)
+
+    def _answered(self, entry: str, msg) -> None:
+        if self.gate is not None and entry in self.lockstep:
+            self._on_answer(entry, msg)
+
+    def _take_vision(self, stamp, value) -> None:
+        try:
+            self.icaro.loop.vision(_seconds(stamp), value)
+        except ValueError as exc:
+            self.refused += 1
+            self.icaro.loop.vision(_seconds(stamp), None)  # no view of the target it can trust: hold
+            self.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
+            return
+        self.commands += 1
+
+    def _on_joint_effort(self, msg: JointState) -> None:
+        try:
+            by_name = dict(zip(msg.name, msg.effort))
+            if sorted(msg.name) != sorted(ICARO_JOINTS) or len(msg.effort) != len(msg.name):
+                raise ValueError(f"needs one effort for each of {list(ICARO_JOINTS)}, got {list(msg.name)} with "
+                                 f"{len(msg.effort)} efforts")
+            limit = self.icaro.scenario.robot.force_max
+            effort = [float(by_name[n]) for n in ICARO_JOINTS]
+            if not all(math.isfinite(v) for v in effort) or np.any(np.abs(effort) > limit * (1 + 1e-6)):
+                raise ValueError(f"{effort} is not within the drives' {limit.tolist()} N")
+            self.icaro.command(effort=effort)
+        except ValueError as exc:
+            self.refused += 1
+            self.get_logger().error(f"sim/joint_effort refused: {exc}", throttle_duration_sec=1.0)
+            return
+        self.commands += 1
+
+    def _on_brakes(self, msg: Bool) -> None:
+        self.icaro.command(brakes=bool(msg.data))
 
     def _on_joint_velocity(self, msg: JointState) -> None:
         try:
@@ -315,7 +459,7 @@ class SimNode(Node):
             if not self._graph_present():
                 return
             was = gate.state
-            if gate.blocked(now):
+            if self.step_count >= self.answer_deadline and gate.blocked(now):
                 # simulated time stands still while the graph works on the last frame; the clock says so
                 if now - self.last_clock_wall >= HEARTBEAT_S:
                     self.clock_pub.publish(Clock(clock=self._sim_time().to_msg()))
@@ -333,9 +477,13 @@ class SimNode(Node):
         if self.run_start_wall is None and self.budget >= dt * (1 - 1e-9):
             self.run_start_wall = now
         while self.budget >= dt * (1 - 1e-9):
+            if gate is not None and self.step_count >= self.answer_deadline and gate.blocked(time.monotonic()):
+                break
             self.budget -= dt
             if self.robot is not None:
                 self.robot.step(dt, self.world.time)
+            if self.icaro is not None:
+                self.icaro.step(self.step_count * dt)
             self.world.step()
             self.step_count += 1
             if self.cell is not None:
@@ -343,18 +491,24 @@ class SimNode(Node):
             if self.arm is not None:
                 self.arm.step(dt, self.world.time)
             stamp = self._sim_time().to_msg()
-            self.clock_pub.publish(Clock(clock=stamp))
-            self.last_clock_wall = now
+            frame_due = self.step_count == self.next_frame_step
+            if frame_due or self.clock_every_step:
+                self.clock_pub.publish(Clock(clock=stamp))
+                self.last_clock_wall = now
             if self.robot is not None:
                 self._publish_robot(stamp)
             if self.cell is not None or self.arm is not None:
                 self._publish_arm(stamp)
-            if self.step_count % self.steps_per_frame == 0:
+            if self.icaro is not None and (frame_due or self.icaro.loop is None):
+                self._publish_icaro_joints(stamp)
+            if frame_due:
+                self.frame_slots += 1
+                self.next_frame_step = round(self.frame_slots * self.frame_steps)
                 started = time.perf_counter()
                 self._publish_frame(stamp)
                 self.frame_work += time.perf_counter() - started
-                if gate is not None and gate.blocked(time.monotonic()):
-                    break
+                # the gate follows one frame: the next goes out only once this one is answered
+                self.answer_deadline = min(self.step_count + self.answer_lead, self.next_frame_step - 1)
 
     def _rate(self) -> float:
         """Simulated seconds per wall second (0: as fast as lockstep allows), as the gate's state sets it."""
@@ -386,7 +540,17 @@ class SimNode(Node):
         self.joints_pub.publish(joints)
 
     def _camera_pose(self) -> np.ndarray:
+        if self.icaro is not None:
+            return self.icaro.camera_pose_world()
         return self.robot.camera_pose() if self.robot is not None else self.rig.pose(self.world.time)
+
+    def _publish_icaro_joints(self, stamp) -> None:
+        body = self.icaro.body
+        q, qd = body.joint_state()
+        joints = JointState(name=list(ICARO_JOINTS), position=[float(v) for v in q], velocity=[float(v) for v in qd],
+                            effort=[float(v) for v in body.applied])
+        joints.header.stamp, joints.header.frame_id = stamp, "base_link"  # the robot's joints
+        self.joints_pub.publish(joints)
 
     def _camera_image(self, rgb: np.ndarray) -> np.ndarray:
         """A rendered frame as the camera delivers it: grey in a blackout, with sensor noise if asked for."""
@@ -409,14 +573,24 @@ class SimNode(Node):
             self._publish_stereo_ibvs_frame(stamp)
             return
         T_world_cam = self._camera_pose()
-        rgb = self._camera_image(self.world.render(self.camera, T_world_cam))
+        if self.icaro is not None and self.icaro.loop is not None:
+            self._hold_for_e_stop()
+        rgb = self._camera_image(self.icaro.render() if self.icaro is not None
+                                 else self.world.render(self.camera, T_world_cam))
+        encoding = self.p.get("camera.encoding", "rgb8")
+        if encoding == "mono8":
+            rgb = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         header = Header(stamp=stamp, frame_id=self.p["camera.frame_id"])
         points_cam = transform_points(invert(T_world_cam), self.target.points_world)
         # a point behind the camera has no projection; the truth then says so with an empty polygon
         truth = self.camera.project(points_cam) if np.all(points_cam[:, 2] > 0) else np.zeros((0, 2))
         self._await_answers(stamp)
         world, camera = self.p["world_frame"], self.p["camera.frame_id"]
-        if self.robot is None:
+        if self.icaro is not None:
+            self.tf.send([transform_stamped_msg(T_world_cam, world, GROUND_TRUTH_PREFIX + camera, stamp),
+                          transform_stamped_msg(self.icaro.body.platform_pose_world(), world,
+                                                GROUND_TRUTH_PREFIX + "platform", stamp)])
+        elif self.robot is None:
             self.tf.send([transform_stamped_msg(T_world_cam, world, camera, stamp)])
         else:
             self.tf.send([transform_stamped_msg(T_world_cam, world, GROUND_TRUTH_PREFIX + camera, stamp),
@@ -425,7 +599,7 @@ class SimNode(Node):
         self.truth_pub.publish(PolygonStamped(header=header, polygon=Polygon(
             points=[Point32(x=float(u), y=float(v), z=0.0) for u, v in truth])))
         self.info_pub.publish(camera_info_msg(self.camera, header))
-        image = numpy_to_image(rgb, "rgb8", header)
+        image = numpy_to_image(rgb, encoding, header)
         self._publish_frame_time(header)
         self.image_pub.publish(image)
         self.frames += 1
@@ -510,14 +684,36 @@ class SimNode(Node):
         if self.arm is not None:
             values.update(joint_commands=self.commands, joint_commands_refused=self.refused,
                           joint_limit_hits=self.arm.limit_hits)
+        if self.icaro is not None:
+            values.update(self._icaro_values(now))
         self.diag_pub.publish(diagnostic_array(
             self._sim_time().to_msg(), f"{self.get_name()}: simulator", level, message, values))
+
+    def _icaro_values(self, now: float) -> dict:
+        cell, t = self.icaro, self.step_count * self.p["time_step"]
+        wall0, sim0, applied0 = self.torque_window
+        self.torque_window = (now, t, cell.commands)
+        sim, wall = t - sim0, now - wall0
+        last = cell.last
+        return {"torque_loop_host": "sim" if cell.loop is not None else "driver",
+                # force commands applied per simulated and per wall second, over the last report period
+                "torque_loop_rate_sim": f"{(cell.commands - applied0) / sim:.1f}" if sim > 0 else "0.0",
+                "torque_loop_rate_wall": f"{(cell.commands - applied0) / wall:.1f}",
+                "torque_commands": cell.commands, "brakes": cell.body.braked,
+                "hold": (last.reason or "servoing") if cell.loop is not None else "",
+                "saturated": last.saturated, "efforts": " ".join(f"{v:.2f}" for v in cell.body.applied),
+                "grasp_error_mm": " ".join(f"{1000 * v:.3f}" for v in cell.grasp_error()),
+                "inputs": self.commands, "inputs_refused": self.refused, "gripper_closed": self.gripper_closed}
 
     def destroy_node(self) -> None:
         if self.cell is not None:
             self.cell.close()
         self.world.close()
         super().destroy_node()
+
+
+def _seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def _point(xyz) -> Point:

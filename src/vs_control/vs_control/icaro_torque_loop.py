@@ -1,0 +1,171 @@
+"""The I.Ca.Ro. torque loop (seed 002, sections 4.1-4.2): one step per period of the dSPACE board.
+
+Each step takes the time and the carriages' state (q, q_dot), and the latest vision sample it has been
+given: t_B from P4P for ``pbvs``, the four circle centroids (pixels) for ``ibvs``, each with its stamp.
+It filters the samples (the FIR low-pass, at the camera rate), runs the chosen law of vs_control.icaro
+(gravity compensation included), saturates per carriage and returns the forces and whether the brakes
+must hold. No middleware here: the host, the simulator or the driver's board link, runs it where the
+plant is, as gz_ros2_control runs its controllers inside the simulator (1 kHz does not cross Python
+processes in lockstep, see the README).
+
+It holds, zero force and the brakes on, and says why (``TorqueCommand.reason``), while no sample has
+come, while the pattern is lost, while the last sample is older than ``max_age``, and under the e-stop.
+A sample stamped ``t`` is taken at ``t + delay``: the simulator models with it the vision unit's
+processing and serial link, which on hardware are real (delay 0 there).
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.signal import firwin
+
+from vs_common.camera_model import PinholeCamera
+from vs_control.icaro import IcaroRobot, ImagePD, PositionPD, check_rotation
+
+LAWS = ("pbvs", "ibvs")
+NO_SAMPLE, LOST, E_STOP = "no vision sample yet", "pattern lost", "e-stop"
+
+
+class FirFilter:
+    """Causal FIR low-pass of a vector signal (taps from scipy.signal.firwin), primed with its first sample."""
+
+    def __init__(self, taps: int, cutoff_hz: float, rate_hz: float) -> None:
+        if taps < 1 or taps % 2 == 0:
+            raise ValueError(f"FIR taps must be a positive odd number, got {taps}")
+        self.h = np.array([1.0]) if taps == 1 else firwin(taps, cutoff_hz, fs=rate_hz)
+        self.window: deque[np.ndarray] = deque(maxlen=taps)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if not self.window:
+            self.window.extend([x] * self.window.maxlen)
+        self.window.append(x)
+        return np.tensordot(self.h[::-1], np.array(self.window), axes=1)
+
+    def reset(self) -> None:
+        self.window.clear()
+
+
+def camera_from_params(p: dict) -> PinholeCamera:
+    return PinholeCamera(int(p["camera.width"]), int(p["camera.height"]), float(p["camera.fx"]),
+                         float(p["camera.fy"]), float(p["camera.cx"]), float(p["camera.cy"]))
+
+
+def make_law(p: dict, robot: IcaroRobot, law: str, s_d: ArrayLike | None = None,
+             z_d: ArrayLike | None = None) -> PositionPD | ImagePD:
+    """The PD law ``law`` from the flat control.* parameters (config/icaro.yaml); IBVS needs the taught
+    s_d (normalised, (4,2)) and Z_d."""
+    R_e_c = check_rotation(p["camera.R_e_c"], "camera.R_e_c", 1e-4)
+    g_comp = bool(p["control.gravity_compensation"])
+    if law == "pbvs":
+        return PositionPD(robot, R_e_c, p["control.t_d"], p["control.pbvs.kp"], p["control.pbvs.kd"], g_comp)
+    if law == "ibvs":
+        return ImagePD(robot, R_e_c, s_d, z_d, p["control.ibvs.kp"], p["control.ibvs.kd"], g_comp,
+                       p["control.ibvs.mapping"])
+    raise ValueError(f"the law must be one of {LAWS}, got {law!r}")
+
+
+@dataclass(frozen=True)
+class TorqueCommand:
+    torque: np.ndarray  # N per carriage, saturated
+    brakes: bool
+    reason: str  # why it holds; "" while servoing
+    saturated: bool = False
+
+
+class TorqueLoop:
+    """The controller as a plugin: the law chosen by name, the FIR filter, the hold rules.
+
+    Args:
+        robot: the model (force limits, gravity load through the law).
+        law: ``pbvs`` (samples: t_B, m, camera frame) or ``ibvs`` (samples: the four centroids, pixels).
+        controller: the law's PD (make_law).
+        fir: the filter the samples go through.
+        camera: the intrinsics that make IBVS's pixels normalised coordinates.
+        max_age: s; a sample older than this (by its stamp) no longer drives the robot.
+        delay: s from a sample's stamp to the step that takes it.
+    """
+
+    def __init__(self, robot: IcaroRobot, law: str, controller: PositionPD | ImagePD, fir: FirFilter,
+                 camera: PinholeCamera, max_age: float, delay: float = 0.0) -> None:
+        if law not in LAWS:
+            raise ValueError(f"the law must be one of {LAWS}, got {law!r}")
+        if not (max_age > 0 and np.isfinite(max_age)) or not (delay >= 0 and np.isfinite(delay)):
+            raise ValueError(f"need max_age > 0 and delay >= 0 (s), got {max_age} and {delay}")
+        self.robot, self.law, self.controller, self.fir, self.camera = robot, law, controller, fir, camera
+        self.max_age, self.delay = float(max_age), float(delay)
+        self.size = 3 if law == "pbvs" else 8
+        self._queue: deque[tuple[float, np.ndarray | None]] = deque()
+        self._measurement: np.ndarray | None = None
+        self._stamp: float | None = None
+        self._lost = False
+        self.e_stopped, self._e_stop_why = False, E_STOP
+
+    @classmethod
+    def from_params(cls, p: dict, law: str | None = None) -> "TorqueLoop":
+        """From the flat parameters of config/icaro.yaml (robot.*, camera.*, control.*, vision.*)."""
+        law = law or p["control.law"]
+        robot = IcaroRobot.from_params(p)
+        camera = camera_from_params(p)
+        s_d = z_d = None
+        if law == "ibvs":
+            pixels = np.asarray(p["control.ibvs.s_d"], float).reshape(-1, 2)
+            s_d, z_d = camera.normalize(pixels), np.asarray(p["control.ibvs.z_d"], float)
+        return cls(robot, law, make_law(p, robot, law, s_d, z_d),
+                   FirFilter(int(p["control.fir.taps"]), float(p["control.fir.cutoff"]), float(p["camera.rate"])),
+                   camera, float(p["vision.max_age"]), float(p["vision.delay"]))
+
+    def vision(self, stamp: float, value: ArrayLike | None) -> None:
+        """A sample stamped ``stamp`` (s): t_B (pbvs) or 4 centroids in pixels (ibvs); None: the pattern is
+        lost. Raises ValueError (and takes nothing) for a value of the wrong size or not finite."""
+        if value is not None:
+            value = np.asarray(value, dtype=float).ravel()
+            if value.size != self.size or not np.all(np.isfinite(value)):
+                raise ValueError(f"{self.law} takes {self.size} finite values, got {np.round(value, 4).tolist()}")
+            if self.law == "ibvs":
+                value = self.camera.normalize(value.reshape(-1, 2)).ravel()
+        self._queue.append((float(stamp), value))
+
+    @property
+    def stamp(self) -> float | None:
+        """The stamp (s) of the sample the torques answer, None before the first."""
+        return self._stamp
+
+    def set_e_stop(self, on: bool, why: str = E_STOP) -> None:
+        """Hold (``on``) for ``why``: the e-stop, or its state not known yet."""
+        self.e_stopped, self._e_stop_why = bool(on), why
+
+    def step(self, t: float, q: ArrayLike, q_dot: ArrayLike) -> TorqueCommand:
+        self._take(t)
+        reason = self.hold_reason(t)
+        if reason:
+            return TorqueCommand(np.zeros(3), True, reason)
+        value = self._measurement if self.law == "pbvs" else self._measurement.reshape(-1, 2)
+        tau = self.controller.torque(value, q_dot)
+        out = np.clip(tau, -self.robot.force_max, self.robot.force_max)
+        return TorqueCommand(out, False, "", bool(np.any(out != tau)))
+
+    def hold_reason(self, t: float) -> str:
+        if self.e_stopped:
+            return self._e_stop_why
+        if self._lost:
+            return LOST
+        if self._measurement is None:
+            return NO_SAMPLE
+        age = t - self._stamp
+        if age > self.max_age:
+            return f"vision sample {age:.3f} s old (limit {self.max_age:g} s)"
+        return ""
+
+    def _take(self, t: float) -> None:
+        while self._queue and self._queue[0][0] + self.delay <= t + 1e-9:
+            stamp, value = self._queue.popleft()
+            if self._stamp is not None and stamp <= self._stamp:
+                continue  # a repeated or reordered sample is no news
+            if value is None or (self._stamp is not None and stamp - self._stamp > self.max_age):
+                self.fir.reset()  # the filter starts afresh: old samples would drag a new view
+            self._stamp, self._lost = stamp, value is None
+            self._measurement = None if value is None else self.fir(value)

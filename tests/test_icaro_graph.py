@@ -1,0 +1,102 @@
+"""I.Ca.Ro. (seed 002) as the node graph, config/launch/icaro_sim.launch.yaml with the torque loop in the
+simulator: pybullet platform at 1 kHz, the eye-in-hand camera at 30 fps, cvs, p4p_pose, in lockstep.
+Positions are judged against the simulator's truth (the carriages on sim/joint_states, the grasp where
+the mounted camera sees the target centre at control.t_d)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graph_helpers import private_env, spin_until
+from marco_helpers import latched_bool_publisher
+from vs_sim.icaro_loop import IcaroScenario
+from vs_tools.demo import graph_run, wait_sim_time
+
+pytestmark = pytest.mark.graph
+NS = "/icaro"
+SCENARIO = IcaroScenario.load()
+GOAL = SCENARIO.robot.position(SCENARIO.goal_q())
+# the rendered square is 0.18% larger than projected, so cvs's t_B is 0.43-0.48 mm short along the optical
+# axis at 0.25 m (tests/test_cvs_node.py): both laws stop that far above the true grasp (measured 0.42-0.44
+# mm, PBVS and IBVS alike), within the 1 mm of the issue
+GRASP_MM = 1.0
+
+
+class Watch:
+    """The simulator's joint states and its torque loop's /diagnostics, as they come."""
+
+    def __init__(self, node) -> None:
+        from vs_common.diagnostics import DIAGNOSTICS_TOPIC
+        from vs_runtime.interfaces import DiagnosticArray, JointState
+
+        self.q = self.effort = None
+        self.t = 0.0
+        self.status: dict[str, str] = {}
+        node.create_subscription(JointState, f"{NS}/sim/joint_states", self._on_joints, 10)
+        node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
+
+    def _on_joints(self, msg) -> None:
+        self.q, self.effort = np.array(msg.position), np.array(msg.effort)
+        self.t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name.endswith(": simulator"):
+                self.status = {kv.key: kv.value for kv in status.values}
+
+    def error_mm(self) -> float:
+        return float(np.linalg.norm(SCENARIO.robot.position(self.q) - GOAL) * 1000)
+
+
+def _graph(tmp_path, monkeypatch, controller: str):
+    for key, value in private_env().items():
+        monkeypatch.setenv(key, value)
+    return graph_run("icaro_sim", None, tmp_path / "launch.log", {"controller": controller}, max_duration=200)
+
+
+def _settle(node, watch: Watch, until: float) -> float:
+    wait_sim_time(node, until, timeout=120)
+    spin_until(node, lambda: watch.t >= until - 0.05, 10, "a joint state after the settling time")
+    return watch.error_mm()
+
+
+def test_pbvs_reaches_the_grasp_and_a_lost_pattern_and_the_e_stop_hold_the_platform(tmp_path, monkeypatch):
+    with _graph(tmp_path, monkeypatch, "pbvs") as (launcher, node):
+        watch = Watch(node)
+        e_stop = latched_bool_publisher(node, f"{NS}/e_stop")
+        spin_until(node, lambda: watch.q is not None, 60, "the platform's first joint state")
+        start = watch.error_mm()
+        error = _settle(node, watch, 4.0)
+        assert start > 100 and error < GRASP_MM, f"{start:.1f} mm at the start, {error:.3f} mm at 4 s"
+        assert watch.status.get("hold") == "servoing", watch.status
+
+        from vs_runtime.interfaces import Bool
+        from vs_runtime.ros import qos_profile_latched
+
+        blackout = node.create_publisher(Bool, f"{NS}/sim/camera_blackout", qos_profile_latched)
+        blackout.publish(Bool(data=True))
+        spin_until(node, lambda: watch.status.get("hold") == "pattern lost", 30, "the loop holding on a lost pattern",
+                   context=lambda: watch.status)
+        held_q, held_t = watch.q.copy(), watch.t
+        wait_sim_time(node, held_t + 0.3, timeout=60)
+        assert watch.status["brakes"] == "True" and not np.any(watch.effort), (watch.effort, watch.status)
+        assert np.abs(watch.q - held_q).max() < 1e-6, "the platform moved without a view of the target"
+        blackout.publish(Bool(data=False))
+        spin_until(node, lambda: watch.status.get("hold") == "servoing", 30, "servoing again once the view is back")
+
+        e_stop(True)
+        spin_until(node, lambda: watch.status.get("hold") == "e-stop", 30, "the loop holding under the e-stop")
+        wait_sim_time(node, watch.t + 0.1, timeout=60)
+        assert watch.status["brakes"] == "True" and not np.any(watch.effort), (watch.effort, watch.status)
+        launcher.request_stop()
+    assert not launcher.failed, launcher.log_text[-3000:]
+
+
+def test_ibvs_reaches_the_grasp(tmp_path, monkeypatch):
+    with _graph(tmp_path, monkeypatch, "ibvs") as (launcher, node):
+        watch = Watch(node)
+        latched_bool_publisher(node, f"{NS}/e_stop")
+        error = _settle(node, watch, 4.0)
+        assert error < GRASP_MM, f"{error:.3f} mm at 4 s; simulator: {watch.status}"
+        launcher.request_stop()
+    assert not launcher.failed, launcher.log_text[-3000:]

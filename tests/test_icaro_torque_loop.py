@@ -1,0 +1,101 @@
+"""The I.Ca.Ro. torque loop (vs_control.icaro_torque_loop): its hold rules with their reasons, saturation, and
+gravity compensation and brakes on the pybullet platform (vs_sim.icaro_scene)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vs_control.icaro_torque_loop import E_STOP, LOST, NO_SAMPLE, TorqueLoop
+from vs_perception.blobs import order_points
+from vs_sim.icaro_loop import IcaroScenario
+from vs_sim.icaro_scene import IcaroBody
+from vs_sim.world import SimWorld
+
+SCENARIO = IcaroScenario.load()
+BASE = np.array([0.0, 0.0, 1.3])
+ROBOT = SCENARIO.robot
+
+
+def loop(law: str = "pbvs", delay: float = 0.033, **overrides) -> TorqueLoop:
+    return TorqueLoop.from_params({**SCENARIO.params, "vision.delay": delay, **overrides}, law)
+
+
+def test_holds_with_the_reason_until_a_sample_is_due_and_when_it_is_stale_lost_or_e_stopped():
+    tl = loop()
+    still = np.zeros(3)
+    first = tl.step(0.0, SCENARIO.q0, still)
+    assert (first.reason, first.brakes, first.torque.tolist()) == (NO_SAMPLE, True, [0.0, 0.0, 0.0])
+    t_d = np.asarray(SCENARIO.params["control.t_d"])
+    tl.vision(0.100, t_d + [0.0, 0.0, 0.01])
+    assert tl.step(0.132, SCENARIO.q0, still).reason == NO_SAMPLE  # due at 0.133: the vision unit's delay
+    servo = tl.step(0.133, SCENARIO.q0, still)
+    assert servo.reason == "" and not servo.brakes and tl.stamp == pytest.approx(0.100)
+    # 10 mm too far along z_c: pushed along the optical axis, on top of the gravity load
+    assert np.allclose(ROBOT.J.T @ (servo.torque - ROBOT.gravity()), np.eye(3)[2] * 4.0, atol=0.2)
+    stale = tl.step(0.201, SCENARIO.q0, still)
+    assert stale.brakes and stale.reason == "vision sample 0.101 s old (limit 0.1 s)"
+    tl.vision(0.200, t_d)
+    tl.vision(0.150, t_d + 1.0)  # older than the last one taken: no news, not taken
+    assert tl.step(0.240, SCENARIO.q0, still).reason == ""
+    tl.vision(0.233, None)
+    assert tl.step(0.266, SCENARIO.q0, still).reason == LOST
+    tl.vision(0.266, t_d)
+    assert tl.step(0.299, SCENARIO.q0, still).reason == ""
+    tl.set_e_stop(True)
+    held = tl.step(0.300, SCENARIO.q0, still)
+    assert (held.reason, held.brakes, held.torque.tolist()) == (E_STOP, True, [0.0, 0.0, 0.0])
+    tl.set_e_stop(False)
+    assert tl.step(0.301, SCENARIO.q0, still).reason == ""
+    for bad in ([0.0, 0.0], [0.0, np.nan, 0.25]):
+        with pytest.raises(ValueError, match="takes 3 finite values"):
+            tl.vision(0.4, bad)
+
+
+def test_forces_saturate_per_carriage_at_the_drives_limit():
+    tl = loop(delay=0.0)
+    tl.vision(0.0, [3.0, -3.0, 3.25])  # 3 m off along each axis: 1200 N each in F_c at 400 N/m
+    command = tl.step(0.0, SCENARIO.q0, np.zeros(3))
+    # each carriage clipped on its own, the sign kept (scaling the vector down would drop the gravity hold)
+    demand = ROBOT.gravity() + ROBOT.J @ SCENARIO.R_e_c.T @ (400.0 * np.array([3.0, -3.0, 3.0]))
+    assert command.saturated and np.all(np.abs(demand) > ROBOT.force_max)
+    assert np.allclose(command.torque, np.sign(demand) * ROBOT.force_max)
+
+
+def test_gravity_compensation_alone_holds_the_platform_still_and_the_brakes_hold_it_without_force():
+    world = SimWorld(1e-3, "tiny")
+    try:
+        body = IcaroBody(world, ROBOT, BASE, SCENARIO.goal_q())
+        tl = loop(delay=0.0)
+        body.brake(True)  # no sample: the loop holds with zero force, the brakes carry the load
+        for k in range(100):
+            command = tl.step(k * 1e-3, *body.joint_state())
+            body.brake(command.brakes)
+            body.apply(command.torque)
+            world.step()
+        assert command.reason == NO_SAMPLE and np.abs(body.joint_state()[0] - SCENARIO.goal_q()).max() < 1e-5
+        for k in range(100, 600):  # at the grasp the target is where t_d says: the PD adds nothing
+            if k % 33 == 0:
+                tl.vision(k * 1e-3, SCENARIO.points_in_camera(body.joint_state()[0]).mean(axis=0))
+            command = tl.step(k * 1e-3, *body.joint_state())
+            body.brake(command.brakes)
+            body.apply(command.torque)
+            world.step()
+        assert command.reason == "" and not body.braked
+        assert np.allclose(command.torque, ROBOT.gravity(), atol=1.0)
+        assert np.abs(body.joint_state()[0] - SCENARIO.goal_q()).max() < 1e-4
+    finally:
+        world.close()
+
+
+def test_ibvs_goal_in_the_config_is_what_the_camera_reads_at_the_grasp_in_the_vision_unit_s_order():
+    s_d, z_d = SCENARIO.desired_features()
+    pixels = SCENARIO.camera.project(np.column_stack([s_d, np.ones(4)]))
+    order = [int(np.argmin(np.linalg.norm(pixels - p, axis=1))) for p in order_points(pixels)]
+    taught = np.asarray(SCENARIO.params["control.ibvs.s_d"]).reshape(-1, 2)
+    assert np.abs(taught - pixels[order]).max() < 0.01
+    assert np.abs(np.asarray(SCENARIO.params["control.ibvs.z_d"]) - z_d[order]).max() < 1e-4
+    tl = loop("ibvs", delay=0.0)
+    tl.vision(0.0, taught)  # at the goal, at rest: gravity only
+    assert np.allclose(tl.step(0.0, SCENARIO.goal_q(), np.zeros(3)).torque, ROBOT.gravity(), atol=1.0)
+    with pytest.raises(ValueError, match="ibvs takes 8"):
+        tl.vision(0.1, taught[:3])
