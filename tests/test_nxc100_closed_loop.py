@@ -26,7 +26,9 @@ def calibration(tmp_path_factory):
     for key, value in private_env().items():
         mp.setenv(key, value)
     out = tmp_path_factory.mktemp("nxc100")
-    code = calibrate_nxc100(out / "calibration", out)
+    # a board pose every 0.5 s of simulated time, not the demo's 2 s (for a watcher's eye): the same
+    # 20 pairs, 30 s less of the simulator
+    code = calibrate_nxc100(out / "calibration", out, board_period=0.5)
     logs = "\n".join(p.read_text()[-3000:] for p in out.glob("*.log"))
     mp.undo()
     assert code == 0, logs

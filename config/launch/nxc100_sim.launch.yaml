@@ -17,6 +17,8 @@ launch:
           description: "the ball's mode in phase track"}
   - arg: {name: speed, default: "0.05", description: "speed of the ball along its path (m/s)"}
   - arg: {name: real_time_factor, default: "1.0", description: "simulated s per wall s; 0: as fast as lockstep allows"}
+  # board_period: s per chessboard pose in phase stereo_calibration (`vs calibrate stereo --min-interval`)
+  - arg: {name: board_period, default: "2.0", description: "s of simulated time per chessboard pose"}
   - group:
       children:
         - push-ros-namespace: {namespace: nxc100}
@@ -32,6 +34,7 @@ launch:
             on_exit: shutdown
             param:
               - {name: calibration.board, value: true}
+              - {name: calibration.period, value: $(var board_period)}
               - {name: ball.mode, value: hidden}
               - {name: real_time_factor, value: $(var real_time_factor)}
         - node:

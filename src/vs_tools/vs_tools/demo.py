@@ -200,15 +200,17 @@ def _calibrate(kind: str, args: list[str], log_path: Path) -> int:
     return proc.returncode
 
 
-def calibrate_nxc100(calibration: Path, log_dir: Path) -> int:
-    """Stereo calibration from the simulated chessboard, then camera-to-base with the ball on the tool."""
+def calibrate_nxc100(calibration: Path, log_dir: Path, board_period: float = 2.0) -> int:
+    """Stereo calibration from the simulated chessboard (a pose every ``board_period`` s of simulated time),
+    then camera-to-base with the ball on the tool."""
     calibration.mkdir(parents=True, exist_ok=True)
     args = {"calibration": str(calibration), "real_time_factor": "0.0"}
     print("1/2 stereo calibration: chessboard views ...", flush=True)
     with graph_run("nxc100_sim", None, log_dir / "nxc100_stereo_calibration.log",
-                   {**args, "phase": "stereo_calibration"}):
-        code = _calibrate("stereo", ["--topics", "--ns", "/nxc100", "--pairs", "20", "--timeout", "300",
-                                     "--output", str(calibration)], log_dir / "nxc100_calibrate_stereo.log")
+                   {**args, "phase": "stereo_calibration", "board_period": str(board_period)}):
+        code = _calibrate("stereo", ["--topics", "--ns", "/nxc100", "--pairs", "20", "--min-interval",
+                                     str(board_period), "--timeout", "300", "--output", str(calibration)],
+                          log_dir / "nxc100_calibrate_stereo.log")
     if code:
         return code
     print("2/2 camera-to-base calibration: the arm through the 20 poses of Table 3.2 ...", flush=True)
