@@ -179,3 +179,14 @@ def close_hand_and_process(hand, proc: subprocess.Popen) -> None:
     if hand is not None:
         hand.node.destroy_node()
     end_process(proc)
+
+
+def wait_until(predicate, timeout: float, what: str) -> float:
+    """Poll ``predicate`` (no node to spin: a thread or a device answers) until true; the s it took.
+    AssertionError naming ``what`` after ``timeout`` s."""
+    start = time.monotonic()
+    while not predicate():
+        if time.monotonic() - start > timeout:
+            raise AssertionError(f"not within {timeout} s: {what}")
+        time.sleep(0.002)  # polling a condition with a deadline
+    return time.monotonic() - start

@@ -10,6 +10,7 @@ import time
 import tty
 
 import pytest
+from graph_helpers import wait_until
 
 from vs_drivers import cvs_link
 from vs_drivers.cvs_link import (CvsEmulator, FrameParser, Status, VisionFrame, VisionLink, decode_frame,
@@ -17,15 +18,6 @@ from vs_drivers.cvs_link import (CvsEmulator, FrameParser, Status, VisionFrame, 
 
 SQUARE = ((512.0, 384.0), (542.0, 384.0), (542.0, 414.0), (512.0, 414.0))  # the target's circles, 30 px apart
 IO_TIMEOUT = 2.0  # bound on every wait for bytes crossing the pty
-
-
-def wait_until(predicate, timeout: float, what: str) -> None:
-    """Poll ``predicate`` until true (AssertionError after ``timeout``)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout} s: {what}")
-        time.sleep(0.002)  # polling a condition with a deadline, not waiting blindly
 
 
 def f32(x: float) -> float:

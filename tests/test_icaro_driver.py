@@ -12,7 +12,8 @@ import zlib
 import numpy as np
 import pytest
 
-from graph_helpers import OutputWatcher, close_hand_and_process, spin_until, stop_node_process, vs_command
+from graph_helpers import (OutputWatcher, close_hand_and_process, spin_until, stop_node_process, vs_command,
+                           wait_until)
 from vs_control.icaro import JOINT_NAMES, IcaroRobot
 from vs_drivers import dspace_link as dl
 from vs_drivers.dspace_emulator import BoardEmulator
@@ -27,15 +28,6 @@ GRAVITY = ROBOT.gravity().astype(np.float32).astype(float)
 BOARD_RATE, LINK_RATE = 500.0, 200.0
 REPLY_AGE, SILENCE = 0.2, 0.5
 START_TIMEOUT = 30.0
-
-
-def wait_until(predicate, timeout: float, what: str) -> float:
-    start = time.monotonic()
-    while not predicate():
-        if time.monotonic() - start > timeout:
-            raise AssertionError(f"not within {timeout} s: {what}")
-        time.sleep(0.002)  # polling a condition with a deadline
-    return time.monotonic() - start
 
 
 # --------------------------------------------------------------------------- frames

@@ -13,7 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from graph_helpers import OutputWatcher, close_hand_and_process, spin_for, spin_until, stop_node_process, vs_command
+from graph_helpers import (OutputWatcher, close_hand_and_process, spin_for, spin_until, stop_node_process,
+                           vs_command, wait_until)
 from vs_control.hp3jc import Hp3jc, UnreachableError
 from vs_drivers import hses
 from vs_drivers.hses_emulator import HsesEmulator
@@ -182,15 +183,6 @@ def test_default_workspace_holds_the_seeds_points_and_excludes_floor_and_column(
 
 
 # --------------------------------------------------------------------------- backend hardware
-
-
-def wait_until(predicate, timeout: float, what: str) -> float:
-    start = time.monotonic()
-    while not predicate():
-        if time.monotonic() - start > timeout:
-            raise AssertionError(f"not within {timeout} s: {what}")
-        time.sleep(0.002)  # polling a condition with a deadline
-    return time.monotonic() - start
 
 
 def test_a_move_whose_answer_is_lost_runs_once_and_is_not_an_error():

@@ -8,6 +8,7 @@ import signal
 import time
 
 import pytest
+from graph_helpers import wait_until
 
 from vs_drivers import arcos, visca
 from vs_drivers.emulators import EviEmulator, PioneerEmulator
@@ -19,16 +20,6 @@ HALF_UNIT_M = 0.5 * arcos.P2DX.dist_conv_mm / 1000.0  # odometry resolution: hal
 PAN_CODE = visca.EVI_D30.pan_radps_per_code
 TILT_CODE = visca.EVI_D30.tilt_radps_per_code
 HEAD_HORIZON = 0.3  # the driver's default head.horizon
-
-
-def wait_until(predicate, timeout: float, what: str) -> float:
-    """Poll ``predicate`` until true; return the seconds it took (AssertionError after ``timeout``)."""
-    start = time.monotonic()
-    while not predicate():
-        if time.monotonic() - start > timeout:
-            raise AssertionError(f"not within {timeout} s: {what}")
-        time.sleep(0.005)  # polling a condition with a deadline, not waiting blindly
-    return time.monotonic() - start
 
 
 def raises_runtime_error(action) -> str | None:
