@@ -106,6 +106,12 @@ def dds_type_name(ros_type: str) -> str:
     return f"{pkg}::{kind}::dds_::{name}_"
 
 
+@lru_cache(maxsize=None)
+def type_hash(ros_type: str) -> str:
+    """The RIHS01 type hash of ``pkg/msg/Name`` (REP 2011), as rmw announces it in an endpoint's user data."""
+    return typestore().hash_rihs01(full_type_name(ros_type))
+
+
 @lru_cache(maxsize=1)
 def typestore() -> Typestore:
     """The rosbags typestore of ROS 2 Jazzy: the definitions every generated class comes from."""

@@ -25,6 +25,7 @@ from vs_runtime.embedded.params import (
     SetParametersResult,
     checked,
 )
+from vs_runtime.interfaces import type_hash, type_name_of
 from vs_runtime.embedded.qos import (
     DurabilityPolicy,
     HistoryPolicy,
@@ -50,7 +51,7 @@ class Publisher:
         self.qos_profile = qos
         participant = node.context.participant
         self._topic = node._topic(msg_type, topic)
-        self._writer = DataWriter(participant, self._topic, qos=to_cyclone(qos))
+        self._writer = DataWriter(participant, self._topic, qos=to_cyclone(qos, type_hash(type_name_of(msg_type))))
 
     def publish(self, msg) -> None:
         """Publish a message, or (as rclpy allows) its serialised CDR bytes, which are checked first."""
@@ -101,7 +102,7 @@ class Subscription:
         self.raw = raw
         participant = node.context.participant
         self._topic = node._topic(msg_type, topic)
-        self._reader = DataReader(participant, self._topic, qos=to_cyclone(qos))
+        self._reader = DataReader(participant, self._topic, qos=to_cyclone(qos, type_hash(type_name_of(msg_type))))
         self.condition = ReadCondition(self._reader, SampleState.Any | ViewState.Any | InstanceState.Any)
         self._batch = max(qos.depth, 16)
 

@@ -58,8 +58,10 @@ qos_profile_rosout_default = QoSProfile(depth=1000, durability=DurabilityPolicy.
                                         lifespan_ns=10_000_000_000)
 
 
-def to_cyclone(profile: QoSProfile) -> Qos:
-    """Cyclone policies of a profile; XCDR1 on every endpoint, as ROS 2 peers require."""
+def to_cyclone(profile: QoSProfile, type_hash: str | None = None) -> Qos:
+    """Cyclone policies of a profile; XCDR1 on every endpoint, as ROS 2 peers require, and the type's
+    RIHS01 hash in the user data, ``typehash=RIHS01_...;`` as rmw_dds_common writes it (what
+    `ros2 topic info -v` shows, and how Jazzy peers tell two types of one name apart)."""
     policies = [
         Policy.DataRepresentation(use_cdrv0_representation=True),
         Policy.History.KeepAll if profile.history == HistoryPolicy.KEEP_ALL
@@ -71,6 +73,8 @@ def to_cyclone(profile: QoSProfile) -> Qos:
     ]
     if profile.lifespan_ns:
         policies.append(Policy.Lifespan(profile.lifespan_ns))
+    if type_hash is not None:
+        policies.append(Policy.Userdata(f"typehash={type_hash};".encode()))
     return Qos(*policies)
 
 
