@@ -73,6 +73,7 @@ class Bounds:
     lockstep_s: float  # simulator, wall s
     free_rate: float  # simulated s per wall s once the simulator runs free
     frame_s: float  # simulator, camera.period
+    step_s: float  # simulator, time_step: /clock advances by it
 
     @classmethod
     def of(cls, case: GraphCase, specs: list[NodeSpec]) -> "Bounds":
@@ -90,7 +91,7 @@ class Bounds:
         return cls(float(driver["watchdog_timeout"]), float(driver["backend_timeout"]),
                    1.0 / float(driver["publish_rate"]), float(driver["max_command_age"]),
                    float(sim["lockstep.timeout"]), free.rate(float(sim["real_time_factor"])),
-                   float(sim["camera.period"]))
+                   float(sim["camera.period"]), float(sim["time_step"]))
 
     def wall_s(self, victim: str) -> float:
         """Wall s from the fault to a zero output: the simulator's silence (``sim``), or the lockstep
@@ -106,8 +107,10 @@ class Bounds:
         return 0.0 if victim == "sim" else self.frame_s + self.watchdog_s + self.period_s
 
     def seen_sim_s(self, victim: str) -> float:
-        """:meth:`sim_s` as this process's clock measures it: its /clock may lag the driver's by a frame."""
-        return self.sim_s(victim) + self.frame_s
+        """:meth:`sim_s` as this process's clock measures it: its /clock may lag the driver's by a frame,
+        and the driver's tick on simulated time comes at the first /clock at or past it, up to a step late
+        (CI: 0.587 s seen against a bound of 0.587 s without that step)."""
+        return self.sim_s(victim) + self.frame_s + self.step_s
 
     def describe(self, victim: str) -> str:
         if victim == "sim":
