@@ -40,7 +40,7 @@ from vs_common.params_util import declare_params
 from vs_runtime.ros import Node, run_node
 from vs_control.serial_arm import SerialArm, make_arm
 from vs_drivers.command_guard import CommandGuard, SilenceWatch
-from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, GuardedDriver, hear_clock, subscribe_e_stop
+from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, GuardedDriver, hear_clock
 
 ARM_MODEL_DEFAULT = "pa10"  # the seed's arm
 ENCODER_TOLERANCE = 0.05  # rad past the arm's range that its encoders may still read
@@ -173,10 +173,7 @@ class ArmDriver(GuardedDriver, Node):
         self.joints_pub = self.create_publisher(JointState, "joint_states", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(JointState, "joint_velocity_cmd", self.on_command, 10)
-        subscribe_e_stop(self, self.on_e_stop)
-        self.create_timer(1.0 / self.p["publish_rate"], self.tick)
-        self.watch_backend(1.0 / self.p["publish_rate"])
-        self.create_timer(1.0, self.report)
+        self.start_loops()
         self.get_logger().info(f"backend {self.p['backend']}, arm {self.arm.name}, joints {self.joints.names}, "
                                f"watchdog {self.p['watchdog_timeout']} s")
 

@@ -8,7 +8,7 @@ accord, and a stop on exit.
 
 A robot that stops reporting is held: a backend's ``state()`` is None while its device has not
 reported for ``backend_timeout`` (s of wall time, default ``BACKEND_TIMEOUT_S``), and
-``watch_backend`` checks that on a steady clock, because a simulator that is stopped or dies stops
+``start_loops`` checks that on a steady clock, because a simulator that is stopped or dies stops
 /clock too, and then no timer on simulated time runs: the guard trips (a fresh command resumes, once
 the robot reports again) and the backend gets a stop at once, which a stopped simulator applies as it
 resumes, before it steps on. Commands meanwhile are refused by the driver (answered with zeros). A
@@ -140,10 +140,16 @@ class GuardedDriver:
         if self.guard.tick(now_ns):
             self.guard.call(lambda: self.backend.stop(self.hold_stamp()))
 
-    def watch_backend(self, period_s: float) -> None:
-        """Every ``period_s`` of wall time, hold the robot if its backend has fallen silent (see the module
-        docstring): a timer on the steady clock, which runs when /clock does not."""
+    def start_loops(self) -> None:
+        """What every guarded driver runs, once its backend, guard and publishers exist: the e-stop's
+        readers, its ``tick`` every control period (``publish_rate``) on the node's clock, the same period on
+        the steady clock to hold the robot if its backend has fallen silent (see the module docstring: it
+        runs when /clock does not), and its ``report`` every second."""
+        subscribe_e_stop(self, self.on_e_stop)
+        period_s = 1.0 / self.p["publish_rate"]
+        self.create_timer(period_s, self.tick)
         self.create_timer(period_s, self.hold_if_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(1.0, self.report)
 
     def hold_if_silent(self) -> None:
         """A backend with no state (``state()`` None: silent, or not reported yet) trips the guard; the

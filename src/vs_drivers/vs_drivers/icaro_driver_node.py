@@ -42,7 +42,7 @@ from vs_common.stamps import stamp_ns
 from vs_control.icaro import JOINT_NAMES
 from vs_drivers.command_guard import LOG_PERIOD, CommandGuard, SilenceWatch
 from vs_drivers.dspace_link import BoardLink
-from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, E_STOP_DEFAULTS, GuardedDriver, hear_clock, subscribe_e_stop
+from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, E_STOP_DEFAULTS, GuardedDriver, hear_clock
 from vs_runtime.interfaces import Bool, DiagnosticArray, JointState
 from vs_runtime.ros import Node, qos_profile_latched, run_node
 
@@ -225,11 +225,8 @@ class IcaroDriver(GuardedDriver, Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(JointState, "effort_cmd", self.on_command, 10)
         self.create_subscription(Bool, "gripper/cmd", self.on_gripper, 10)
-        subscribe_e_stop(self, self.on_e_stop)
         self.guard.call(lambda: self.backend.stop(self.hold_stamp()))  # braked until the first good command
-        self.create_timer(1.0 / self.p["publish_rate"], self.tick)
-        self.watch_backend(1.0 / self.p["publish_rate"])
-        self.create_timer(1.0, self.report)
+        self.start_loops()
         self.get_logger().info(f"backend {kind}, joints {self.names}, effort_max {self.effort_max} N, "
                                f"watchdog {self.p['watchdog_timeout']} s")
 

@@ -31,7 +31,7 @@ from vs_common.params_util import declare_params
 from vs_runtime.ros import Node, run_node
 from vs_control.marco_kinematics import MarcoParams
 from vs_drivers.command_guard import CommandGuard
-from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, GuardedDriver, subscribe_e_stop
+from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, GuardedDriver
 from vs_drivers.pioneer_backend import PioneerBackend, SimBackend
 
 DEFAULTS = {
@@ -69,10 +69,7 @@ class PioneerDriver(GuardedDriver, Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(TwistStamped, "cmd_vel", self.on_cmd_vel, 10)
         self.create_subscription(JointState, "pan_tilt/cmd", self.on_head_cmd, 10)
-        subscribe_e_stop(self, self.on_e_stop)
-        self.create_timer(1.0 / self.p["publish_rate"], self.tick)
-        self.watch_backend(1.0 / self.p["publish_rate"])
-        self.create_timer(1.0, self.report)
+        self.start_loops()
         self.get_logger().info(f"backend {self.p['backend']}, watchdog {self.p['watchdog_timeout']} s")
 
     def _make_backend(self, kind: str) -> PioneerBackend:
