@@ -38,19 +38,12 @@ def start_node(monkeypatch):
 @pytest.fixture(scope="module")
 def joined_domain():
     """A private DDS domain for the module, which the test process joins (init) too; its env for node processes."""
-    import os
-
-    from graph_helpers import private_env
+    from graph_helpers import join_domain, leave_domain, private_env
     from vs_runtime.ros import init, try_shutdown
 
     env = private_env()
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ.update({k: env[k] for k in saved})
+    saved = join_domain(env)
     init(args=[])
     yield env
     try_shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    leave_domain(saved)

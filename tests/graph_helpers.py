@@ -61,6 +61,25 @@ def private_env(**extra: str) -> dict[str, str]:
     return env
 
 
+DOMAIN_KEYS = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+
+
+def join_domain(env: dict[str, str]) -> dict[str, str | None]:
+    """This process into ``env``'s domain (before its init); what to give :func:`leave_domain` after."""
+    saved = {k: os.environ.get(k) for k in DOMAIN_KEYS}
+    os.environ.update({k: env[k] for k in DOMAIN_KEYS})
+    return saved
+
+
+def leave_domain(saved: dict[str, str | None]) -> None:
+    """The domain settings this process had before :func:`join_domain`."""
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 def vs_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "vs_tools.cli", *args]
 

@@ -46,13 +46,12 @@ one runtime's).
 from __future__ import annotations
 
 import functools
-import os
 import time
 
 import pytest
 
 from fault_helpers import S, ArmRig, Nxc100Rig, PioneerRig
-from graph_helpers import private_env
+from graph_helpers import join_domain, leave_domain, private_env
 
 STOPS: dict[tuple[str, str], tuple[float, float]] = {}  # (driver, fault) -> (wall s, sim s) to a stop
 JUMP_BACK_S = 100.0
@@ -104,11 +103,7 @@ def _close_open_rig() -> None:
         rig, saved = _OPEN.pop()
         rig.close()
         try_shutdown()
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        leave_domain(saved)
 
 
 def _rig(kind, runtime: str):
@@ -121,8 +116,7 @@ def _rig(kind, runtime: str):
 
     _close_open_rig()
     env = private_env()
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ.update({k: env[k] for k in saved})
+    saved = join_domain(env)
     init(args=[])
     rig = kind(env, runtime)
     _OPEN.append((rig, saved))
