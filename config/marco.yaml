@@ -34,11 +34,6 @@
     control.gain: 0.5                # lambda, 1/s (not given by the seed)
     control.interaction: current_at_desired_depth  # L(s, Z*): the seed does not estimate depth
     control.law: composite           # -lambda (L J)+ e; two_stage is the seed's J+ (-lambda L+ e)
-    # lambda's factors per camera screw axis (vx, vy, vz, wx, wy, wz). All ones: the seed's law. [6, 1, 1, 1, 1, 1]
-    # takes out the sideways offset 6x faster than the depth, so that the camera comes in along its axis and the
-    # base, trailing it, faces the target at the goal (tests/test_marco_redundancy.py); in the simulated graph it
-    # swings widely at first and keeps a 1-3 px limit cycle of base against pan (README, MARCO).
-    control.axis_gains: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
     control.desired_depth: 1.0       # Z*, m (not given by the seed)
     # s*: the target square seen from Z* on the optical axis, upright, in the canonical order TL, TR, BR, BL,
     # worked out from camera_info (vs_control.feature_servo.centred_square); control.desired_features
@@ -49,3 +44,14 @@
     # Blob pipeline of seed section 6; what is not set here keeps vs_perception.blobs.BlobParams' defaults.
     blobs.threshold: 100             # the seed's binarisation threshold
     blobs.polarity: dark             # dark discs on a light sheet (the seed does not say)
+
+# the composite law's own (the ibvs node of law:=two_stage keeps the seed's law: control.axis_gains all ones)
+/**/marco_kinematics:
+  ros__parameters:
+    # lambda's factors per camera screw axis (vx, vy, vz, wx, wy, wz), faded to ones (the seed's law) as the largest
+    # feature error falls below control.axis_gains_fade px. [6, 1, 1, 1, 1, 1] takes out the sideways offset 6x
+    # faster than the depth while the camera still has a way to come, so that it comes in along its axis and the
+    # base, trailing it, faces the target at the goal; near the goal the plain law, which does not amplify image
+    # noise along base yaw against pan (tests/test_marco_redundancy.py). All ones: the plain law everywhere.
+    control.axis_gains: [6.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    control.axis_gains_fade: 60.0    # px; 0: the factors never fade

@@ -135,6 +135,24 @@ def limit_change(q_dot: ArrayLike, previous: ArrayLike, accel_limits: ArrayLike,
     return before + change / factor, factor
 
 
+def followed(measured: ArrayLike, command: ArrayLike, accel_limits: ArrayLike, elapsed: ArrayLike) -> np.ndarray:
+    """The rates joints reach from ``measured`` after ``elapsed`` s (one per joint, or one for all) of
+    following ``command`` at their acceleration limits (``inf``: at once, for any time > 0): where they are
+    now when the measurement is that old."""
+    m = np.asarray(measured, dtype=float)
+    c = np.asarray(command, dtype=float)
+    accel = np.asarray(accel_limits, dtype=float)
+    age = np.broadcast_to(np.asarray(elapsed, dtype=float), m.shape)
+    if not (m.shape == c.shape == accel.shape and np.all(np.isfinite(m)) and np.all(np.isfinite(c))):
+        raise ValueError(f"rates must be finite with one acceleration limit each, got {m.tolist()} toward "
+                         f"{c.tolist()} for {accel.tolist()}")
+    if not (np.all(accel > 0) and np.all(np.isfinite(age)) and np.all(age >= 0)):
+        raise ValueError(f"acceleration limits must be positive and times finite and >= 0, got {accel.tolist()}, "
+                         f"{age.tolist()}")
+    reach = np.where(age > 0, accel, 0.0) * np.where(np.isinf(accel), 1.0, age)  # inf * 0 is not 0 in floats
+    return m + np.clip(c - m, -reach, reach)
+
+
 def joint_rates(A: ArrayLike, rate: ArrayLike, limits: ArrayLike | None = None,
                 secondary: ArrayLike | None = None, damping: Damping = NO_DAMPING) -> JointRates:
     """q_dot = A+ rate + N secondary, scaled uniformly into ``limits``.

@@ -24,7 +24,7 @@ from typing import Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vs_control.joint_mapping import joint_rates, scale_to_limits
+from vs_control.joint_mapping import followed, joint_rates, scale_to_limits
 
 
 @dataclass(frozen=True)
@@ -219,3 +219,46 @@ class MarcoKinematics:
         trajectory is the same, only slower (clipping each axis would not).
         """
         return scale_to_limits(joint_velocities, self.params.velocity_limits)[0]
+
+
+def faded_axis_gains(axis_gains: ArrayLike, error: ArrayLike, fade: float) -> np.ndarray:
+    """The camera axis gains for this frame: ``axis_gains`` while the largest feature error is ``fade`` or
+    more (pixels), falling linearly to all ones (the plain law) as it goes to zero; ``fade = 0``: no fading.
+
+    The gains steer MARCO's heading (tests/test_marco_redundancy.py) while the camera still has a way to
+    come; at the goal they would only amplify image noise along the direction L J hardly sees, base yaw
+    against pan (sigma_min 5.2e-4 of sigma_max): in the pybullet graph, constant gains [6, 1, 1, 1, 1, 1]
+    kept a 1-5 px limit cycle of base against pan there.
+    """
+    gains = np.asarray(axis_gains, dtype=float)
+    e = np.asarray(error, dtype=float)
+    if gains.shape != (6,) or not np.all(np.isfinite(gains)) or not np.all(np.isfinite(e)):
+        raise ValueError(f"axis gains (6) and error must be finite, got {gains.tolist()}, {e.tolist()}")
+    if not (np.isfinite(fade) and fade >= 0):
+        raise ValueError(f"fade must be finite and >= 0 px, got {fade}")
+    if fade == 0:
+        return gains
+    share = min(1.0, float(np.max(np.abs(e), initial=0.0)) / fade)
+    return 1.0 + (gains - 1.0) * share
+
+
+def current_rates(reported: ArrayLike, base_report_age: float, head_report_age: float, command: ArrayLike,
+                  command_age: float, params: MarcoParams | None = None) -> np.ndarray:
+    """(v, w1, w2, w3) now, from the rates last reported (odom: base; joint_states: head) and the command the
+    robot has followed since; ages in s before now.
+
+    A driver reports at its own rate: pioneer_driver at 20 Hz against a frame every 60 ms, and in the graph
+    its reports are 0-50 ms old when a frame is answered (ages from their stamps, not their arrival). Since
+    a report, or since the command if that came later, the base has ramped toward the command at its
+    accelerations; the head reaches a command at once, so its report is the truth unless it is older than
+    the command (a head the driver holds still is then seen as held). Ramped from the report as if it were
+    current, the base was given a speed it had already reached while the head was not held back with it,
+    and in the pybullet graph base and pan swung against each other (the image up to 176 px sideways).
+    """
+    p = params or MarcoParams()
+    ages = np.array([base_report_age, head_report_age, command_age], dtype=float)
+    if not np.all(np.isfinite(ages)):
+        raise ValueError(f"ages must be finite, got {ages.tolist()}")
+    base_since = max(0.0, min(base_report_age, command_age))
+    head_since = max(0.0, head_report_age - command_age)
+    return followed(reported, command, p.acceleration_limits, [base_since] * 2 + [head_since] * 2)

@@ -7,10 +7,14 @@
   joint motion in feature space (ViSP's L cVe eJe). The two-stage law answers the error the robot
   cannot realise (noise, biases of the measured centres) ~100x more strongly and settles short of the
   goal in the simulated graph; this one converges.
+The composite law's ``control.axis_gains`` fade to ones below ``control.axis_gains_fade`` px of error
+(``marco_kinematics.faded_axis_gains``): they steer the base's heading on the way in, and near the goal the
+plain law does not amplify image noise along base yaw against pan.
 Either way the command is scaled uniformly into the velocity limits (it keeps its direction), and
 its change is scaled uniformly into what the base can follow in the time since the last command
 (``limits.v_accel_max``, ``limits.w_accel_max``; the head follows at once): from the rates that ``odom``
-and ``joint_states`` report when both are fresh, else from the last command. Without that the head turns
+and ``joint_states`` report when both are fresh, brought up to now (``marco_kinematics.current_rates``: a
+report is up to the driver's period old), else from the last command. Without that the head turns
 at once and the base ramps up, and joints that must move in step drift apart: with ``control.axis_gains``
 the target left the image within 1.5 s. From the last command alone is not enough: while a driver holds
 the robot at start (until it knows the e-stop) the command runs ahead of the robot. A command carries the
@@ -27,7 +31,7 @@ from vs_common.params_util import declare_params
 from vs_runtime.ros import Node, run_node
 from vs_control.feature_servo import PARAMETERS as SERVO_PARAMETERS, FeatureServo
 from vs_control.joint_mapping import limit_change
-from vs_control.marco_kinematics import MarcoKinematics, MarcoParams
+from vs_control.marco_kinematics import MarcoKinematics, MarcoParams, current_rates, faded_axis_gains
 
 LAWS = ("composite", "two_stage")
 ANGLE_TOLERANCE = 0.1  # rad beyond the head's range that its encoders may still read (overshoot at a stop)
@@ -39,7 +43,10 @@ REST_AFTER = 0.25
 TWIST_OVERSPEED = 10.0
 # declared under either law; the composite law's FeatureServo declares the servo's (feature_servo.PARAMETERS)
 LAW_PARAMETERS = {"control.law": "composite", "max_joint_state_age": 0.5, "base_frame": "base_link"}
-PARAMETERS = {**MarcoParams.parameter_defaults(), **LAW_PARAMETERS, **SERVO_PARAMETERS}
+# the composite law's own: the largest feature error (px) below which control.axis_gains fade to ones
+# (vs_control.marco_kinematics.faded_axis_gains; 0: they never fade)
+COMPOSITE_PARAMETERS = {"control.axis_gains_fade": 0.0}
+PARAMETERS = {**MarcoParams.parameter_defaults(), **LAW_PARAMETERS, **COMPOSITE_PARAMETERS, **SERVO_PARAMETERS}
 
 
 class MarcoKinematicsNode(Node):
@@ -60,14 +67,19 @@ class MarcoKinematicsNode(Node):
         self.base_speed: tuple[float, float] | None = None  # (v, w) on odom, and when it came (node clock)
         self.base_speed_time = 0
         self.head_rates: tuple[float, float] | None = None  # (pan, tilt) rates on joint_states, with pan_tilt
+        self.base_report_time = self.head_report_time = 0  # when odom's, joint_states' rates were taken
         self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", 10)
         self.head_pub = self.create_publisher(JointState, "pan_tilt/cmd", 10)
         self.create_subscription(JointState, "joint_states", self.on_joints, 10)
         self.create_subscription(Odometry, "odom", self.on_odom, 10)
         if self.law == "composite":
             self.servo = FeatureServo(self)
+            self.fade = float(declare_params(self, COMPOSITE_PARAMETERS)["control.axis_gains_fade"])
+            # checked now, so that a bad value stops the node at start, not every frame
+            faded_axis_gains(self.servo.axis_gains, np.zeros(1), self.fade)
             self.create_subscription(PolygonStamped, "features", self.on_features, 10)
-            self.get_logger().info(f"composite law q' = -lambda (L J)+ e: {self.servo.describe()}")
+            self.get_logger().info(f"composite law q' = -lambda (L J)+ e: {self.servo.describe()}, axis gains fade "
+                                   f"below {self.fade:g} px")
         else:
             self.create_subscription(TwistStamped, "camera_twist", self.on_twist, 10)
             self.get_logger().info("two-stage law q' = J+ T on camera_twist")
@@ -95,6 +107,7 @@ class MarcoKinematicsNode(Node):
             return
         self.pan_tilt = (pan, tilt)
         self.pan_tilt_time = self.get_clock().now().nanoseconds
+        self.head_report_time = self._report_time(msg.header.stamp, self.pan_tilt_time)
         rates = dict(zip(names, msg.velocity)) if len(msg.velocity) == len(names) else {}
         head_rates = (float(rates.get("pan", np.nan)), float(rates.get("tilt", np.nan)))
         self.head_rates = head_rates if np.all(np.isfinite(head_rates)) else None
@@ -106,6 +119,16 @@ class MarcoKinematicsNode(Node):
             self.get_logger().error(f"refused odom: base speed v {v}, w {w}", throttle_duration_sec=2.0)
             return
         self.base_speed, self.base_speed_time = (v, w), self.get_clock().now().nanoseconds
+        self.base_report_time = self._report_time(msg.header.stamp, self.base_speed_time)
+
+    @staticmethod
+    def _report_time(stamp, received: int) -> int:
+        """When a driver's report was taken: its stamp, unless malformed or after its arrival (then the
+        arrival). The ramp needs it: in the graph reports came 0-50 ms after their stamps."""
+        try:
+            return min(stamp_ns(stamp), received)
+        except ValueError:
+            return received
 
     def _joints_fresh(self) -> bool:
         if self.pan_tilt is None or self.get_clock().now().nanoseconds - self.pan_tilt_time > self.max_age_ns:
@@ -120,7 +143,10 @@ class MarcoKinematicsNode(Node):
             self.get_logger().warning(f"null command: {reason}", throttle_duration_sec=2.0)
             self._publish(msg.header.stamp, None)
         elif self._joints_fresh():
-            self._publish(msg.header.stamp, self.servo.task.joint_velocity(self.kin.jacobian(*self.pan_tilt)).q_dot)
+            task = self.servo.task
+            gains = faded_axis_gains(self.servo.axis_gains, task.error(), self.fade)
+            q_dot = task.joint_velocity(self.kin.jacobian(*self.pan_tilt), axis_gains=gains).q_dot
+            self._publish(msg.header.stamp, q_dot)
         else:
             self._publish(msg.header.stamp, None)
 
@@ -160,23 +186,27 @@ class MarcoKinematicsNode(Node):
         before = self.last_command
         if not 0.0 <= dt <= REST_AFTER:
             before, dt = np.zeros(4), min(max(dt, 0.0), REST_AFTER)
-        measured = self._measured_rates(now)
+        measured = self._measured_rates(now, before)
         if measured is not None:
             before = measured
         q_dot = limit_change(q_dot, before, self.kin.params.acceleration_limits, dt)[0]
         self.last_command, self.last_command_time = q_dot, now
         return q_dot
 
-    def _measured_rates(self, now: int) -> np.ndarray | None:
-        """(v, w1, w2, w3) as odom and joint_states report them, within the limits (so that the command,
-        between them and the law's, is within them too); None unless both are fresh. Both or neither: a
-        head command that grows while the base is held still (and the base measured) runs ahead of it."""
+    def _measured_rates(self, now: int, command: np.ndarray) -> np.ndarray | None:
+        """(v, w1, w2, w3) now, from what odom and joint_states last reported and ``command`` since
+        (:func:`~vs_control.marco_kinematics.current_rates`), within the limits (so that the command, between
+        them and the law's, is within them too); None unless both reports are fresh. Both or neither: a head
+        command that grows while the base is held still (and the base measured) runs ahead of it."""
         fresh = lambda t: 0 <= now - t <= REST_AFTER * 1e9  # noqa: E731
         if self.base_speed is None or self.head_rates is None or not (
                 fresh(self.base_speed_time) and fresh(self.pan_tilt_time)):
             return None
         limits = self.kin.params.velocity_limits
-        return np.clip([*self.base_speed, *self.head_rates], -limits, limits)
+        reported = np.clip([*self.base_speed, *self.head_rates], -limits, limits)
+        since = now - self.last_command_time if self.last_command_time is not None else 0
+        return current_rates(reported, (now - self.base_report_time) / 1e9, (now - self.head_report_time) / 1e9,
+                             command, since / 1e9, self.kin.params)
 
     def _publish(self, stamp, q_dot: np.ndarray | None) -> None:
         """Send ``q_dot`` ramped, or the null command (``None``), which the robot obeys at once."""

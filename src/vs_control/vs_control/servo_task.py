@@ -43,12 +43,7 @@ class ServoTask:
         self.gain = float(gain)
         self.interaction = Interaction(interaction)
         self.damping = damping
-        self.axis_gains = None
-        if axis_gains is not None:
-            w = np.asarray(axis_gains, dtype=float)
-            if w.shape != (6,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
-                raise ValueError(f"axis_gains must be 6 positive factors, got {np.asarray(axis_gains).tolist()}")
-            self.axis_gains = None if np.all(w == 1.0) else w
+        self.axis_gains = None if axis_gains is None else _axis_factors(axis_gains)
         if self.interaction is Interaction.CURRENT_AT_DESIRED_DEPTH:
             for f in self.desired:
                 if not isinstance(f, FeaturePoint2D) or f.depth is None:
@@ -92,17 +87,20 @@ class ServoTask:
         L = np.vstack([c.interaction() for c in current])
         return L if choice is Interaction.CURRENT else 0.5 * (L + self._L_star)
 
-    def velocity(self, L: np.ndarray | None = None) -> np.ndarray:
+    def velocity(self, L: np.ndarray | None = None, axis_gains: ArrayLike | None = None) -> np.ndarray:
         """v = -lambda L+ e: the screw (vx, vy, vz, wx, wy, wz) of the features' frame, in that frame.
 
         ``L``: :meth:`interaction_matrix` when the caller already has it (it is computed otherwise).
+        ``axis_gains``: this frame's factors instead of the task's (a schedule, e.g.
+        :func:`vs_control.marco_kinematics.faded_axis_gains`).
         """
         L = self.interaction_matrix() if L is None else L
+        w = self.axis_gains if axis_gains is None else _axis_factors(axis_gains)
         v = -self.gain * pseudo_inverse(L, self.damping) @ self.error()
-        return v if self.axis_gains is None else self.axis_gains * v
+        return v if w is None else w * v
 
     def joint_velocity(self, robot_jacobian: ArrayLike, limits: ArrayLike | None = None,
-                       secondary: ArrayLike | None = None) -> JointRates:
+                       secondary: ArrayLike | None = None, axis_gains: ArrayLike | None = None) -> JointRates:
         """q_dot = -lambda (L J)+ e (+ the secondary motion in the null space of L J), scaled into ``limits``.
 
         J (6 x n) maps joint rates to the screw of the features' frame. For a robot with fewer joints than
@@ -115,9 +113,18 @@ class ServoTask:
         if J.ndim != 2 or J.shape[0] != 6 or not np.all(np.isfinite(J)):
             raise ValueError(f"robot_jacobian must be a finite 6xn matrix, got shape {J.shape}")
         L = self.interaction_matrix()
+        w = self.axis_gains if axis_gains is None else _axis_factors(axis_gains)
         # with axis gains, the feature rate wanted is the one the shaped screw would give: L W (-lambda L+ e)
-        rate = -self.gain * self.error() if self.axis_gains is None else L @ self.velocity(L)
+        rate = -self.gain * self.error() if w is None else L @ self.velocity(L, w)
         return joint_rates(L @ J, rate, limits, secondary, self.damping)
+
+
+def _axis_factors(axis_gains: ArrayLike) -> np.ndarray | None:
+    """The checked factors, or None for all ones (the plain law)."""
+    w = np.asarray(axis_gains, dtype=float)
+    if w.shape != (6,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError(f"axis_gains must be 6 positive factors, got {w.tolist()}")
+    return None if np.all(w == 1.0) else w
 
 
 def _as_list(features: Feature | Sequence[Feature]) -> list[Feature]:
