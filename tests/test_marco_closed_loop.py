@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from marco_helpers import NS, latched_bool_publisher, marco_graph, run_summary, wait_sim_time
+from report_render import check_report
 
 pytestmark = pytest.mark.graph
 
@@ -61,6 +62,7 @@ def test_converges_exponentially_within_limits(tmp_path, monkeypatch, start):
         page = (tmp_path / "report" / "index.html").read_text()
         for fig in ("fig5_image_trajectory", "fig6_workspace_trajectory", "fig7_velocities", "fig8_feature_errors"):
             assert (tmp_path / "report" / f"{fig}.png").stat().st_size > 10_000 and f"{fig}.png" in page
+        check_report(tmp_path / "report" / "index.html")
 
 
 def test_the_seeds_two_stage_law_stalls_short_of_the_goal(tmp_path, monkeypatch):

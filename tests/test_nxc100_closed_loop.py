@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from graph_helpers import private_env
+from report_render import check_report
 
 pytestmark = pytest.mark.graph
 
@@ -92,3 +93,8 @@ def test_the_arm_follows_a_moving_ball(tmp_path, monkeypatch, calibration):
         f"tracking error median {1000 * np.median(following):.1f} mm, max {1000 * following.max():.1f} mm"
     queue_max = max(int(float(s["queue_length"])) for s in status)
     assert queue_max <= 8 and int(status[-1]["refused"]) == 0, status[-1]
+    from vs_tools import report  # what `vs report` makes of this run, as a reader sees it
+
+    page, rows = report.nxc100_report(tmp_path / "bag", tmp_path / "report", goal_offset=GOAL_OFFSET)
+    assert dict(rows)["goals refused"] == "0"
+    check_report(page)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from graph_helpers import private_env
+from report_render import check_report
 from vs_tools.bag_analysis import load_stereo_servo_log, stereo_servo_log_topics
 from vs_tools.demo import graph_run, wait_sim_time
 from vs_tools.report import path_deviation
@@ -94,6 +95,7 @@ def test_3d_points_servo_the_arm_to_the_goal_on_a_straight_path_and_a_lost_patte
     rows = dict(rows)
     assert rows["features"].startswith("points_3d") and (tmp_path / "report" / "stereo_ibvs.png").stat().st_size > 20_000
     assert abs(float(rows["smallest joint-limit margin"].split()[0]) - np.degrees(margin)) < 0.1
+    check_report(page)
 
 
 def test_raw_stereo_pixels_curve_the_path_and_reach_the_goal_clear_of_the_joint_limits(tmp_path, monkeypatch):

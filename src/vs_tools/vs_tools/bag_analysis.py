@@ -199,3 +199,31 @@ def load_stereo_servo_log(bag, namespace: str = "/stereo_ibvs",
         cmd_t=np.array([c[0] for c in cmds]), cmd=np.array([c[1:] for c in cmds]),
         joints_t=np.array([c[0] for c in joints]), joints=np.array([c[1:] for c in joints]),
         rig_t=rig_t, rig_xyz=rig_xyz)
+
+
+@dataclass
+class Nxc100Log:
+    """An NXC-100 tracking run read back from its recording (times: the graph's clock, s)."""
+
+    t: np.ndarray                  # stamps of the ground truth that has both the ball and the tool
+    ball: np.ndarray               # N x 3, the ball (base frame, m)
+    tool: np.ndarray               # N x 3, tool0
+    status_t: np.ndarray           # when the recorder received each move_status
+    status: list[dict[str, str]]   # its key-value pairs (queue_length, moves_done, received, dropped, refused)
+
+    @property
+    def queue_length(self) -> np.ndarray:
+        return np.array([float(s.get("queue_length", "nan")) for s in self.status])
+
+
+def load_nxc100_log(bag, namespace: str = "/nxc100") -> Nxc100Log:
+    ball = {stamp_ns(m): (m.point.x, m.point.y, m.point.z) for _, m in read_topic(bag, f"{namespace}/ground_truth/ball")}
+    # paired by stamp: the recorder may have missed a sample of either topic (the first, the last)
+    tool = [(stamp_ns(m), (m.point.x, m.point.y, m.point.z))
+            for _, m in read_topic(bag, f"{namespace}/ground_truth/tool") if stamp_ns(m) in ball]
+    status = read_topic(bag, f"{namespace}/move_status")
+    return Nxc100Log(t=np.array([s for s, _ in tool], float) / 1e9,
+                     ball=np.array([ball[s] for s, _ in tool]).reshape(-1, 3),
+                     tool=np.array([p for _, p in tool]).reshape(-1, 3),
+                     status_t=np.array([t for t, _ in status], float) / 1e9,
+                     status=[{kv.key: kv.value for kv in m.values} for _, m in status])

@@ -3,8 +3,10 @@
 For MARCO (topics under /marco) these are the seed's Figures 5 to 8: the image-space trajectory of
 the 4 points, the workspace trajectory of base and camera, the robot velocities, and the feature
 errors against time, plus a table of what was measured. For NXC-100: the ball's and the end
-effector's paths, the goal queue's length over time, and the reach error. For stereo IBVS: the
-seed's Figs. 2-4 (image trajectories, errors, velocity screw, end-effector path).
+effector's paths, the goal queue's length over time (its mean and its largest value per bin), and the
+reach error. For stereo IBVS: the seed's Figs. 2-4 (image trajectories, errors, velocity screw,
+end-effector path). Figures are shown at their own size, down to the window's width; save them with
+:func:`save_figure`, whose record of their text size tests/report_render.py checks in headless Chromium.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vs_tools.bag_analysis import ServoLog, StereoServoLog, load_servo_log
+from vs_tools.bag_analysis import Nxc100Log, ServoLog, StereoServoLog, load_nxc100_log, load_servo_log
 
 
 def _plt():
@@ -24,6 +26,19 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+SMALLEST_TEXT_KEY = "Smallest text (pt)"
+
+
+def save_figure(fig, path: Path, dpi: float, **savefig_kwargs) -> None:
+    """``fig.savefig`` that records in the PNG its dpi and the size of its smallest text: what a check of the
+    rendered page needs to tell how large that text appears on screen (tests/report_render.py)."""
+    from matplotlib.text import Text
+
+    fig.canvas.draw()  # tick labels get their text when drawn
+    sizes = [t.get_fontsize() for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()]
+    fig.savefig(path, dpi=dpi, metadata={SMALLEST_TEXT_KEY: f"{min(sizes):g}"}, **savefig_kwargs)
 
 
 def convergence_time(log: ServoLog | StereoServoLog, threshold_px: float = 1.0) -> float | None:
@@ -56,7 +71,7 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
     ax.set(xlabel="u (px)", ylabel="v (px)", title="Image-space trajectory of the points (seed Fig. 5)")
     ax.legend(fontsize=8)
     figures.append(("fig5_image_trajectory.png", "Image-space trajectories: circles are the start, crosses s*."))
-    fig.savefig(out / figures[-1][0], dpi=110, bbox_inches="tight")
+    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
@@ -71,7 +86,7 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     figures.append(("fig6_workspace_trajectory.png", "Base and camera positions in the world (from /tf)."))
-    fig.savefig(out / figures[-1][0], dpi=110, bbox_inches="tight")
+    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
     plt.close(fig)
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True)
@@ -85,7 +100,7 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
         a.legend(fontsize=8)
         a.grid(alpha=0.3)
     figures.append(("fig7_velocities.png", "Commands to the base (cmd_vel) and to the neck (pan_tilt/cmd)."))
-    fig.savefig(out / figures[-1][0], dpi=110, bbox_inches="tight")
+    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
     plt.close(fig)
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True)
@@ -101,7 +116,7 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
         a.grid(alpha=0.3, which="both")
     figures.append(("fig8_feature_errors.png", "Errors of each coordinate, and the norm on a log scale: "
                                                "a straight line is an exponential decay."))
-    fig.savefig(out / figures[-1][0], dpi=110, bbox_inches="tight")
+    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
     plt.close(fig)
     return figures
 
@@ -123,15 +138,34 @@ def marco_summary(log: ServoLog) -> list[tuple[str, str]]:
     return rows
 
 
+def _png_size(path: Path) -> tuple[int, int] | None:
+    """Width and height of a PNG from its IHDR chunk (None for another kind of file)."""
+    head = path.read_bytes()[:24] if path.is_file() else b""
+    if head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def _figure_html(out: Path, name: str, caption: str) -> str:
+    # at its own size (one image pixel to a CSS pixel), down to the page's width on a narrow window: shrunk to a
+    # fixed 640 px, a 1000-px figure's axis text went down to 6 px
+    size = _png_size(out / name)
+    width = f' style="width:{size[0]}px"' if size else ""
+    dims = f' width="{size[0]}" height="{size[1]}"' if size else ""
+    return (f'<figure{width}><img src="{html.escape(name)}"{dims} alt="{html.escape(caption)}">'
+            f'<figcaption>{html.escape(caption)}</figcaption></figure>')
+
+
 def write_html(out: Path, title: str, rows: list[tuple[str, str]], figures: list[tuple[str, str]], bag: Path) -> Path:
     table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
-    figs = "\n".join(f'<figure><img src="{f}" alt="{html.escape(c)}"><figcaption>{html.escape(c)}</figcaption></figure>'
-                     for f, c in figures)
+    figs = "\n".join(_figure_html(out, f, c) for f, c in figures)
     page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;margin:2em;max-width:1400px}}table{{border-collapse:collapse}}
-th,td{{border:1px solid #ccc;padding:4px 10px;text-align:left}}figure{{display:inline-block;margin:1em;vertical-align:top}}
-img{{max-width:640px}}figcaption{{font-size:90%;color:#444;max-width:640px}}</style></head>
+th,td{{border:1px solid #ccc;padding:4px 10px;text-align:left}}code{{overflow-wrap:anywhere}}
+figure{{display:inline-block;margin:1em 2em 1em 0;max-width:100%;vertical-align:top}}
+img{{display:block;width:100%;height:auto}}figcaption{{font-size:90%;color:#444}}</style></head>
 <body><h1>{html.escape(title)}</h1><p>Recording: <code>{html.escape(str(bag))}</code></p>
 <table>{table}</table>
 {figs}
@@ -156,58 +190,82 @@ def marco_report(bag: Path, out: Path) -> Path:
                       marco_summary(log), figures, bag)
 
 
-def nxc100_report(bag: Path, out: Path, goal_offset=(-0.07, 0.0, 0.0)) -> tuple[Path, list[tuple[str, str]]]:
-    """Ball and tool paths, queue length over time, and the reach error of an NXC-100 tracking run."""
-    from vs_tools.bag_analysis import read_topic, stamp_ns
+def step_function_bins(t: np.ndarray, value: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bin edges from t[0] on, and per bin of ``width`` the time-weighted mean and the largest value of the step
+    function that holds ``value[i]`` from ``t[i]`` to ``t[i + 1]`` (it ends at ``t[-1]``)."""
+    edges = t[0] + width * np.arange(int(np.ceil((t[-1] - t[0]) / width)) + 1)
+    if edges[-1] < t[-1]:
+        edges = np.append(edges, edges[-1] + width)
+    cuts = np.union1d(t, edges[edges < t[-1]])  # pieces that lie in one bin and hold one value
+    held = value[np.searchsorted(t, cuts[:-1], side="right") - 1]
+    bins = np.searchsorted(edges, cuts[:-1], side="right") - 1
+    duration = np.diff(cuts)
+    mean = np.bincount(bins, held * duration, len(edges) - 1) / np.bincount(bins, duration, len(edges) - 1)
+    most = np.full(len(edges) - 1, -np.inf)
+    np.maximum.at(most, bins, held)
+    return edges, mean, most
 
-    out.mkdir(parents=True, exist_ok=True)
+
+def nxc100_figures(log: Nxc100Log, reach: np.ndarray, out: Path) -> list[tuple[str, str]]:
+    """The paths of the ball and the tool, and the reach error and the goal queue against time."""
+    from matplotlib.ticker import MaxNLocator
+
     plt = _plt()
-    ball = np.array([(stamp_ns(m) / 1e9, m.point.x, m.point.y, m.point.z)
-                     for _, m in read_topic(bag, "/nxc100/ground_truth/ball")])
-    tool = np.array([(stamp_ns(m) / 1e9, m.point.x, m.point.y, m.point.z)
-                     for _, m in read_topic(bag, "/nxc100/ground_truth/tool")])
-    status = [(t / 1e9, {kv.key: kv.value for kv in m.values}, m.message) for t, m in read_topic(bag, "/nxc100/move_status")]
-    if len(ball) == 0 or len(tool) == 0:
-        raise ValueError(f"{bag}: no ground truth of the ball or the tool: nothing to plot")
-    # paired by stamp: the recorder may have missed a sample of either topic (the first, the last)
-    ball_at = {row[0]: row[1:] for row in ball}
-    tool = tool[np.array([t in ball_at for t in tool[:, 0]])]
-    if len(tool) == 0:
-        raise ValueError(f"{bag}: no tool sample has a ball sample of its stamp")
-    target = np.array([ball_at[t] for t in tool[:, 0]]) + np.asarray(goal_offset)
-    reach = np.linalg.norm(tool[:, 1:] - target, axis=1)
-    t0 = ball[0, 0]
+    t0, duration = log.t[0], log.t[-1] - log.t[0]
     figures = []
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.6))
-    for ax, (i, j, name) in zip((a1, a2), ((1, 2, "y"), (1, 3, "z"))):
-        ax.plot(ball[:, i], ball[:, j], "r-", lw=1, label="ball (ground truth)")
-        ax.plot(tool[:, i], tool[:, j], "b-", lw=1, label="tool0 (ground truth)")
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9.6, 4.4))
+    for ax, (i, j, name) in zip((a1, a2), ((0, 1, "y"), (0, 2, "z"))):
+        ax.plot(log.ball[:, i], log.ball[:, j], "r-", lw=1, label="ball (ground truth)")
+        ax.plot(log.tool[:, i], log.tool[:, j], "b-", lw=1, label="tool0 (ground truth)")
         ax.set(xlabel="x (m)", ylabel=f"{name} (m)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
     a1.legend(fontsize=8)
     fig.suptitle("Paths of the ball and the end effector, base frame")
     figures.append(("nxc100_paths.png", "Ball and end-effector paths from above (x-y) and from the side (x-z)."))
-    fig.savefig(out / figures[-1][0], dpi=110, bbox_inches="tight")
+    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
     plt.close(fig)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.2), sharex=True)
-    a1.plot(tool[:, 0] - t0, 1000 * reach, "k-", lw=1)
+    a1.plot(log.t - t0, 1000 * reach, "k-", lw=1)
     a1.set(ylabel="reach error (mm)", title="Distance of the tool from its goal beside the ball")
-    if status:
-        a2.step([t - t0 for t, _, _ in status], [float(v.get("queue_length", "nan")) for _, v, _ in status], where="post")
+    if len(log.status) > 1:
+        # the queue changes at nearly every status (0-1-0 several times a second): drawn as it comes, a solid band
+        edges, mean, most = step_function_bins(log.status_t - t0, log.queue_length,
+                                              max(1.0, np.ceil(duration / 100)))  # at most ~100 bins
+        a2.stairs(mean, edges, baseline=None, color="tab:blue", lw=1.5, label="mean over the bin")
+        a2.stairs(most, edges, baseline=None, color="tab:orange", lw=1, ls="--", label="most at any time in it")
+        a2.legend(fontsize=8, loc="upper right")
+        a2.set_title(f"Goals queued, in bins of {edges[1] - edges[0]:g} s", fontsize=10)
     a2.set(xlabel="time (s)", ylabel="goals queued")
+    a2.yaxis.set_major_locator(MaxNLocator(integer=True))
     for a in (a1, a2):
         a.grid(alpha=0.3)
-    figures.append(("nxc100_reach_queue.png", "Reach error against time, and the length of the pruned goal queue."))
-    fig.savefig(out / figures[-1][0], dpi=110, bbox_inches="tight")
+    figures.append(("nxc100_reach_queue.png", "Reach error against time, and the length of the pruned goal "
+                                                   "queue: its mean and its largest value in each bin."))
+    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
     plt.close(fig)
-    last = status[-1][1] if status else {}
-    rows = [("duration (s)", f"{ball[-1, 0] - t0:.1f}"),
+    return figures
+
+
+def nxc100_summary(log: Nxc100Log, reach: np.ndarray) -> list[tuple[str, str]]:
+    last = log.status[-1] if log.status else {}
+    return [("duration (s)", f"{log.t[-1] - log.t[0]:.1f}"),
             ("reach error median / p90 / max (mm)",
              f"{1000 * np.median(reach):.1f} / {1000 * np.percentile(reach, 90):.1f} / {1000 * reach.max():.1f}"),
             ("moves done", last.get("moves_done", "-")), ("goals received", last.get("received", "-")),
             ("goals dropped by pruning", last.get("dropped", "-")), ("goals refused", last.get("refused", "-"))]
-    return write_html(out, "NXC-100: stereo position-based servoing of an HP3JC", rows, figures, bag), rows
+
+
+def nxc100_report(bag: Path, out: Path, goal_offset=(-0.07, 0.0, 0.0)) -> tuple[Path, list[tuple[str, str]]]:
+    """Ball and tool paths, queue length over time, and the reach error of an NXC-100 tracking run."""
+    out.mkdir(parents=True, exist_ok=True)
+    log = load_nxc100_log(bag)
+    if len(log.t) == 0:
+        raise ValueError(f"{bag}: no tool sample has a ball sample of its stamp: nothing to plot")
+    reach = np.linalg.norm(log.tool - log.ball - np.asarray(goal_offset), axis=1)
+    rows = nxc100_summary(log, reach)
+    return write_html(out, "NXC-100: stereo position-based servoing of an HP3JC", rows,
+                      nxc100_figures(log, reach, out), bag), rows
 
 
 def stereo_figure(t: np.ndarray, measurements: np.ndarray, desired: np.ndarray, screw_t: np.ndarray,
@@ -218,36 +276,45 @@ def stereo_figure(t: np.ndarray, measurements: np.ndarray, desired: np.ndarray, 
 
     measurements: N x P x 4 (u_l, v_l, u_r, v_r); desired: P x 4; positions: M x 3 (m).
     """
+    from matplotlib.ticker import MaxNLocator
+
     plt = _plt()
-    fig = plt.figure(figsize=(8, 13))
-    ax = fig.add_subplot(4, 1, 1)
+    # two by two, so that the 3-D path gets a square cell of its own rather than a strip under three wide plots
+    fig = plt.figure(figsize=(11, 8.8), layout="constrained")
+    ax = fig.add_subplot(2, 2, 1)
     for side, cols, style, mark in (("left", (0, 1), "-", "k+"), ("right", (2, 3), "--", "kx")):
         for i in range(measurements.shape[1]):
             ax.plot(measurements[:, i, cols[0]], measurements[:, i, cols[1]], style, lw=0.8, color=f"C{i}",
                     label=side if i == 0 else None)
         ax.plot(desired[:, cols[0]], desired[:, cols[1]], mark, ms=8)
-    ax.set(xlim=(0, image_size[0]), ylim=(image_size[1], 0), xlabel="u (px)", ylabel="v (px)",
-           title=f"{title}: image trajectories (+ x: goal, left / right)")
+    ax.set(xlim=(0, image_size[0]), ylim=(image_size[1], 0), xlabel="u (px)", ylabel="v (px)", aspect="equal",
+           title=f"{title}:\nimage trajectories (+ x: goal, left / right)")
     ax.legend(loc="upper right", fontsize=8)
-    ax = fig.add_subplot(4, 1, 2)
+    ax = fig.add_subplot(2, 2, 2)
     ax.plot(t, (measurements - desired[None]).reshape(len(t), -1), lw=0.7)
     ax.set(xlabel="t (s)", ylabel="pixels", title="errors of the image coordinates")
-    ax = fig.add_subplot(4, 1, 3)
+    ax = fig.add_subplot(2, 2, 3)
     for k, name in enumerate(("vx", "vy", "vz", "wx", "wy", "wz")):
         ax.plot(screw_t, screws[:, k], lw=0.8, label=name + (" (m/s)" if k < 3 else " (rad/s)"))
     ax.set(xlabel="t (s)", title="velocity screw of F_e")
-    ax.legend(ncol=6, fontsize=7)
-    ax = fig.add_subplot(4, 1, 4, projection="3d")
+    ax.legend(ncol=3, fontsize=8)
+    ax = fig.add_subplot(2, 2, 4, projection="3d")
     p = (positions - positions[-1]) * 1000
     ax.plot(*p.T, lw=1.2)
     ax.plot(*np.vstack((p[0], p[-1])).T, "k:", lw=0.8)
     ax.scatter(*p[0], c="g", label="start")
     ax.scatter(*p[-1], c="r", label="end")
-    ax.set_box_aspect(np.maximum(np.ptp(p, axis=0), 1.0))
-    ax.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title="trajectory of F_e (dotted: straight)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    # one scale on all axes in a cube: a nearly straight path then shows its bend without a box squashed to a
+    # sliver along its narrow axis, whose tick labels printed over each other
+    middle, half = (p.min(axis=0) + p.max(axis=0)) / 2, max(np.ptp(p, axis=0).max() / 2, 1.0)
+    ax.set(xlim=(middle[0] - half, middle[0] + half), ylim=(middle[1] - half, middle[1] + half),
+           zlim=(middle[2] - half, middle[2] + half), xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)",
+           title="trajectory of F_e (dotted: straight)")
+    ax.set_box_aspect((1, 1, 1))
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(4))
+    ax.legend(loc="upper left", fontsize=8)
+    save_figure(fig, path, 100)
     plt.close(fig)
 
 
@@ -309,6 +376,10 @@ def main(bag: str, output: str) -> int:
             page, _ = nxc100_report(bag_path, out)
         elif "/stereo_ibvs/desired_measurements" in topics:
             page, _ = stereo_ibvs_report(bag_path, out)
+        elif "/icaro/task/phase" in topics:
+            from vs_tools.report_icaro import icaro_report  # it builds on this module
+
+            page, _, _ = icaro_report(bag_path, out)
         else:
             print(f"vs report: {bag} holds no servoing run this report knows (topics: {sorted(topics)})",
                   file=sys.stderr)
