@@ -18,8 +18,14 @@ $(STAMP): pyproject.toml setup.py $(wildcard src/*/setup.py) deps/install_ros.sh
 demo: $(STAMP)
 	$(BIN)/vs demo
 
+# Tests run on TEST_WORKERS processes (pytest-xdist), one per core: a graph test is a chain of nodes in
+# lockstep, which keeps about one core busy, so two share this 2-core machine without starving. A module
+# whose tests share a module-scoped fixture stays on one worker (tests/conftest.py); TEST_WORKERS=0 runs
+# in this process alone: the default until test_icaro_driver's UDP watchdog test holds under two workers (it failed 2 of 3 xdist runs).
+TEST_WORKERS ?= 0
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --durations=40
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=40
 
 bench: $(STAMP)
 	$(BIN)/vs bench

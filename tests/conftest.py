@@ -12,6 +12,19 @@ for manifest in sorted((ROOT / "src").glob("*/package.xml")):
 import pytest  # noqa: E402
 
 
+WIDER_THAN_A_TEST = ("module", "package", "class")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist with ``--dist loadgroup`` (make test), the tests of one module that share a fixture
+    wider than one test form one group, which one worker runs, so the fixture is built once (the NXC-100
+    calibration, a module's private domain); every other test is handed out on its own."""
+    for item in items:
+        fixtures = getattr(item, "_fixtureinfo", None)
+        if fixtures and any(defs and defs[-1].scope in WIDER_THAN_A_TEST for defs in fixtures.name2fixturedefs.values()):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _no_dead_fastdds_memory():
     """The suite kills nodes on purpose (SIGKILL leaves a Fast DDS participant's 16 MiB segment behind):

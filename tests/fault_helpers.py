@@ -233,6 +233,13 @@ class DriverRig:
     def moving_since(self, since: int) -> list[Sent]:
         return [s for s in self.sent[since:] if self.moves(s)]
 
+    @property
+    def sim_bound_s(self) -> float:
+        """The most simulated time a stop measured by :meth:`time_to_rest` may take after a fault with a
+        working watchdog: the watchdog, plus the LEAD_S by which the test's clock (what the measure reads)
+        may run ahead of the driver's when the driver lags (CI saw 0.538 s against a 0.5 s watchdog)."""
+        return self.watchdog_s + LEAD_S
+
     def time_to_rest(self, since: int, wall0: float, sim0_ns: int, timeout: float, what: str) -> Stop:
         """Wait until the output is at rest after a fault at (``wall0``, ``sim0_ns``); how long it took.
 

@@ -75,10 +75,21 @@ def _parent(msg, path: tuple):
     return obj
 
 
+def _float32(parent, key) -> bool:
+    """Whether the attribute ``key`` of an embedded-runtime message is a float32: its dataclass takes any float and
+    fails only when published (rclpy's generated classes assert the range as it is set)."""
+    if isinstance(key, int) or not dataclasses.is_dataclass(parent):
+        return False
+    field = {f.name: f for f in dataclasses.fields(parent)}.get(key)
+    return field is not None and "float32" in getattr(field.type, "__metadata__", ())
+
+
 def set_field(msg, path: tuple, value: float) -> float:
     """Set the float at ``path``; returns the value set (float32's largest, signed, where ``value`` does not fit)."""
     parent, key = _parent(msg, path), path[-1]
     for candidate in (value, math.copysign(FLOAT32_MAX, value)):
+        if _float32(parent, key) and math.isfinite(candidate) and abs(candidate) > FLOAT32_MAX:
+            continue
         try:
             if isinstance(key, int):
                 parent[key] = candidate
@@ -183,28 +194,33 @@ def polygons(good: Callable[[], object], rng: random.Random) -> Iterator[Hostile
 
 
 def joint_states(good: Callable[[], object], rng: random.Random) -> Iterator[Hostile]:
-    """JointState whose arrays are empty, of odd or unequal lengths, with names missing, repeated or unknown."""
+    """JointState whose arrays are empty, of odd or unequal lengths, with names missing, repeated or unknown
+    (each of position, velocity and effort that the good message fills is cut or grown with the names)."""
     base = good()
     names, n = list(base.name), len(base.name)
     if n == 0:
         return
+    arrays = {field: [float(v) for v in getattr(base, field)] for field in ("position", "velocity", "effort")}
+
+    def each(change: Callable[[list], list]) -> dict:
+        return {field: change(values) if values else [] for field, values in arrays.items()}
+
     variants = [
-        ("no names, no values", [], [], []),
-        ("names, no values", names, [], []),
-        ("one value short", names, list(base.position)[:-1] if len(base.position) else [], list(base.velocity)[:-1]),
-        ("one value too many", names, list(base.position) + [0.1] * bool(len(base.position)),
-         list(base.velocity) + [0.1] * bool(len(base.velocity))),
-        ("one name missing", names[:-1], list(base.position)[:-1], list(base.velocity)[:-1]),
-        ("a name repeated", names + [names[0]], list(base.position) + [0.3] * bool(len(base.position)),
-         list(base.velocity) + [0.3] * bool(len(base.velocity))),
-        ("an unknown name instead of one", names[:-1] + ["no_such_joint"], list(base.position), list(base.velocity)),
-        ("an empty name", names[:-1] + [""], list(base.position), list(base.velocity)),
-        (f"{2 * n + 1} names", [f"j{i}" for i in range(2 * n + 1)], [0.1] * (2 * n + 1) * bool(len(base.position)),
-         [0.1] * (2 * n + 1) * bool(len(base.velocity))),
+        ("no names, no values", [], each(lambda v: [])),
+        ("names, no values", names, each(lambda v: [])),
+        ("one value short", names, each(lambda v: v[:-1])),
+        ("one value too many", names, each(lambda v: v + [0.1])),
+        ("one name missing", names[:-1], each(lambda v: v[:-1])),
+        ("a name repeated", names + [names[0]], each(lambda v: v + [0.3])),
+        ("an unknown name instead of one", names[:-1] + ["no_such_joint"], arrays),
+        ("an empty name", names[:-1] + [""], arrays),
+        (f"{2 * n + 1} names", [f"j{i}" for i in range(2 * n + 1)], each(lambda v: [0.1] * (2 * n + 1))),
     ]
-    for what, name, position, velocity in variants:
+    for what, name, values in variants:
         msg = good()
-        msg.name, msg.position, msg.velocity = list(name), [float(v) for v in position], [float(v) for v in velocity]
+        msg.name = list(name)
+        for field, v in values.items():
+            setattr(msg, field, list(v))
         yield "array", what, msg
 
 

@@ -311,16 +311,23 @@ def test_watchdog_stops_the_robot_after_2_s_without_commands(robot):
 
 
 def test_pulses_keep_the_robot_alive(robot):
-    emu, client = connected(robot, watchdog_s=0.3)
+    """Pulses a third of the watchdog apart keep the drives on for three watchdog periods; without them
+    the watchdog stops the robot. Paced by the clock, not by SIP counts, so that a loaded machine's late
+    SIPs do not stretch the gaps between pulses past the watchdog."""
+    watchdog = 0.6
+    emu, client = connected(robot, watchdog_s=watchdog)
     client.set_velocity(0.2, 0.0)
     client.wait_for(lambda s: s.moving, 0.5)
-    for i in range(9):  # 0.9 s, three watchdog periods, pulsing every 0.2 s
+    start = last_pulse = time.monotonic()
+    while time.monotonic() - start < 3 * watchdog:
         assert client.poll().moving
-        if i % 2:
+        if time.monotonic() - last_pulse >= watchdog / 3:
             client.pulse()
+            last_pulse = time.monotonic()
+    client.pulse()
     t0 = time.monotonic()
-    client.wait_for(lambda s: not s.moving, 1.0)
-    assert 0.15 <= time.monotonic() - t0 <= 0.55
+    client.wait_for(lambda s: not s.moving, 2 * watchdog)
+    assert 0.5 * watchdog <= time.monotonic() - t0 <= watchdog + 0.25
 
 
 @pytest.mark.parametrize("pose, v, axis", [

@@ -158,7 +158,7 @@ def _jump_with_commands_stopping(rig, delta_s: float, fault: str) -> None:
     stop = rig.time_to_rest(n, wall0, jumped, rig.watchdog_s + WALL_SLACK_S,
                             f"{fault}: the output is zero")
     record(rig, fault, stop)
-    assert stop.sim_s <= rig.watchdog_s, f"{fault}: stopped {stop.sim_s:.3f} s of the driver's clock after it"
+    assert stop.sim_s <= rig.sim_bound_s, f"{fault}: stopped {stop.sim_s:.3f} s of the driver's clock after it"
     # a controller that has not seen the jump goes on in the old timeline: nothing moves on that
     n = len(rig.sent)
     rig.stamp_ns = lambda: before + (rig.clock.now_ns - jumped)
@@ -195,7 +195,7 @@ def test_a_stopped_clock_freezes_the_driver_with_the_simulation(velocity):
     stop = rig.time_to_rest(n, wall0, frozen, rig.watchdog_s + WALL_SLACK_S,
                             "once the clock runs again the frozen stamps go stale: the output is zero")
     record(rig, "/clock stops, then resumes", stop)
-    assert stop.sim_s <= rig.watchdog_s
+    assert stop.sim_s <= rig.sim_bound_s
     n = len(rig.sent)
     rig.run_for(0.3, "the stale commands move nothing", invariant=lambda: not rig.moving_since(n))
     rig.drive()
@@ -238,7 +238,7 @@ def test_a_restarted_simulator_clock_never_moves_on_the_old_timeline(velocity):
     rig.stamp_ns = lambda: before + rig.clock.now_ns
     stop = rig.time_to_rest(n, wall0, 0, rig.watchdog_s + WALL_SLACK_S, "the restarted clock: the output is zero")
     record(rig, "/clock restarts from 0", stop)
-    assert stop.sim_s <= rig.watchdog_s
+    assert stop.sim_s <= rig.sim_bound_s
     n = len(rig.sent)
     rig.run_for(0.5, "commands of the old timeline move nothing", invariant=lambda: not rig.moving_since(n))
     rig.drive("fresh commands in the new timeline move the robot")
