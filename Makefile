@@ -21,8 +21,8 @@ demo: $(STAMP)
 # Tests run on TEST_WORKERS processes (pytest-xdist), one per core: a graph test is a chain of nodes in
 # lockstep, which keeps about one core busy, so two share this 2-core machine without starving. A module
 # whose tests share a module-scoped fixture stays on one worker (tests/conftest.py); TEST_WORKERS=0 runs
-# in this process alone: the default until test_icaro_driver's UDP watchdog test holds under two workers (it failed 2 of 3 xdist runs).
-TEST_WORKERS ?= 0
+# the suite in this process alone.
+TEST_WORKERS ?= $(shell nproc 2>/dev/null || echo 1)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=40

@@ -25,6 +25,8 @@
     camera.latency: 0.033                 # image to controller (CVS processing and the serial link), s
     target.center: [0.0, 0.0, 0.86]       # top centre of the cylinder on the table, fixed frame, m
     target.yaw_deg: 20.0                  # its turn about the vertical (not of interest, section 2.3)
+    target.mass: 0.1                      # kg: the part's weight loads the platform once it is held
+    gripper.reach: 0.003                  # m: the part's top centre this close to the grasp point is picked
     start.q: [0.1837, 0.2761, 0.2676]     # carriages at the start: camera 0.36 m above the target, 13 mm aside
 
 /**/cvs:

@@ -22,7 +22,7 @@ import re
 import subprocess
 import time
 from collections import Counter
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 import pytest
@@ -73,7 +73,7 @@ class Fuzz:
 
     # -- wiring ---------------------------------------------------------------------------------
     def publisher(self, msg_type, topic: str, qos=10):
-        pub = self.node.create_publisher(msg_type, f"{NS}/{topic}", qos)
+        pub = self.node.create_publisher(msg_type, f"{NS}/{topic}" if not topic.startswith("/") else topic, qos)
         self._pubs.append(pub)
         return pub
 
@@ -180,6 +180,28 @@ class Fuzz:
             value = answer()
             if value is not None:
                 found.append(value)
+            return bool(found)
+
+        self.spin_until(done, timeout, f"{self.name} answers the good {what}")
+        return found[0]
+
+    def good_fresh(self, pub, make: Callable[[], object], answer_for: Callable[[object], Callable[[], object | None]],
+                   what: str, timeout: float = 10.0, resend: float = 0.5):
+        """:meth:`good` for a node that refuses input older than its age limit: each resend is a fresh message
+        from ``make()`` (a first one that a loaded start delays past the limit would stay stale however often
+        it came again); returns the answer to any of them, ``answer_for(msg)()``."""
+        self.current = ("good", what)
+        answers: list = []
+        found: list = []
+        sent = [0.0]
+
+        def done() -> bool:
+            if time.monotonic() - sent[0] > resend:
+                msg = make()
+                answers.append(answer_for(msg))
+                pub.publish(msg)
+                sent[0] = time.monotonic()
+            found.extend(v for v in (a() for a in answers) if v is not None)
             return bool(found)
 
         self.spin_until(done, timeout, f"{self.name} answers the good {what}")
@@ -871,13 +893,13 @@ def test_nxc100_controller_under_fuzz(fuzz, tmp_path):
         return lambda: _first_after(out, 0, _stamp_key, key)
 
     f.connected()
-    f.good(pub, (m := good()), goal_for(m), "target")
+    f.good_fresh(pub, good, goal_for, "target")
     start = len(out)
     cases = _point_cases(f, good, frames=("world", "x" * 300))  # no frame_id is the camera's, as documented
     case_of = {_stamp_key(m): (c, w) for c, w, m in cases}
     f.send_all(pub, cases)
     f.burst(pub, [m for _, _, m in cases])
-    goal = f.good(pub, (m := good()), goal_for(m), "target after the hostile ones")
+    goal = f.good_fresh(pub, good, goal_for, "target after the hostile ones")
     assert [goal.point.x, goal.point.y, goal.point.z] == pytest.approx(REACHABLE)
     assert [(case_of[_stamp_key(g)], g.point) for g, _ in out[start:] if _stamp_key(g) in case_of] == []
     f.alive()
@@ -909,15 +931,17 @@ def test_nxc100_driver_under_fuzz(fuzz):
     def good():
         return _point(REACHABLE, f.stamp(), "base_link")
 
-    def refused_after(n: int):
-        return lambda: any(int(dict((kv.key, kv.value) for kv in s.values).get("refused", -1)) >= n
+    def taken_after(n: int):
+        """The driver has taken the n-th goal: refused it, or held it while the e-stop was not known yet (a
+        count of refusals alone lags by every goal held at start, and then no goal seems answered)."""
+        return lambda: any(int(dict((kv.key, kv.value) for kv in s.values).get("received", -1)) >= n
                            for s, _ in status[-5:])
 
     cases = _point_cases(f, good)
     sent = 0
     for case in cases:
         sent += 1
-        f.send(goal_pub, case, answered=lambda m, n=sent: refused_after(n))
+        f.send(goal_pub, case, answered=lambda m, n=sent: taken_after(n))
     # hostile encoders while no goal is queued, then a good goal: a move to its joint target, not from NaN
     for case in list(fm.bad_floats(states, f.rng, random_combinations=5)) + list(fm.joint_states(states, f.rng)):
         f.send(states_pub, case)
@@ -1008,8 +1032,9 @@ def test_stereo_servo_under_fuzz(fuzz):
 # --------------------------------------------------------------------------- velocity drivers
 
 
-def _driver_under_fuzz(f: Fuzz, commands: dict, backend: dict, encoders: dict, e_stop) -> None:
+def _driver_under_fuzz(f: Fuzz, commands: dict, backend: dict, encoders: dict, e_stop) -> tuple[dict, dict]:
     """A velocity driver: hostile commands and encoder states never make its backend move; a good command does.
+    Returns the publishers it made (command topic -> publisher, encoder topic -> publisher).
 
     ``commands``: topic -> (type, good factory); ``backend``: topic -> (type, motion predicate);
     ``encoders``: topic -> (type, good factory, hostile generator, gates): with ``gates``, the driver must not
@@ -1075,6 +1100,7 @@ def _driver_under_fuzz(f: Fuzz, commands: dict, backend: dict, encoders: dict, e
     ask("command after the hostile ones")
     assert [hit for t, (_, is_motion) in backend.items() for hit in f.motions(t, is_motion, start[t])] == []
     f.alive()
+    return cmd_pubs, enc_pubs
 
 
 def test_arm_driver_under_fuzz(fuzz):
@@ -1426,3 +1452,622 @@ def test_foxglove_view_under_fuzz(fuzz):
         f.alive()
     finally:
         client.close()
+
+
+# --------------------------------------------------------------------------- I.Ca.Ro. driver, vision unit, calibrator
+
+
+def _diagnostics_of(f: Fuzz, prefix: str) -> Callable[[], dict | None]:
+    """The latest /diagnostics status of the node (name starting with ``prefix``): its values and its message."""
+    from vs_runtime.interfaces import DiagnosticArray
+
+    out = f.listen(DiagnosticArray, "/diagnostics")
+
+    def latest() -> dict | None:
+        for m, _ in reversed(out):
+            for s in m.status:
+                if s.name.startswith(prefix):
+                    return {**{kv.key: kv.value for kv in s.values}, "message": s.message}
+        return None
+
+    return latest
+
+
+def test_icaro_driver_under_fuzz(fuzz):
+    """The torque driver (backend sim): no force from a hostile effort_cmd or simulator state, none beyond the
+    drives' limits or not finite ever; a simulator that stops or reports other joints, the e-stop and the
+    gripper flapping, and commands stamped before the e-stop's release get zero torque with the brakes; good
+    commands after all of it move again, and the driver says why it refused."""
+    from vs_control.icaro import JOINT_NAMES
+    from vs_drivers.icaro_driver_node import PARAMETERS, STROKE_MARGIN
+    from vs_runtime.interfaces import Bool, Clock, JointState
+    from vs_runtime.ros import qos_profile_latched
+
+    limit = PARAMETERS["joints.effort_max"][0]
+    readable = (PARAMETERS["joints.position_min"][0] - STROKE_MARGIN,
+                PARAMETERS["joints.position_max"][0] + STROKE_MARGIN)
+    # max_command_age 0.9 s: a command stamped before the e-stop's release still arrives fresh (the bad stamps
+    # are a second or more away)
+    f = fuzz("vs_drivers", "icaro_driver", "backend:=sim", "max_command_age:=0.9")
+    e_stop = f.publisher(Bool, "e_stop", qos_profile_latched)
+    gripper_pub = f.publisher(Bool, "gripper/cmd")
+    clock_pub = f.publisher(Clock, "/clock")
+    brakes = f.listen(Bool, "sim/brakes", qos_profile_latched)
+    gripper = f.listen(Bool, "sim/gripper", qos_profile_latched)
+    diagnostics = _diagnostics_of(f, "icaro_driver")
+    names = list(JOINT_NAMES)
+
+    def command(efforts=(120.0, -80.0, 60.0), stamp=None):
+        msg = JointState(name=list(names), position=[], velocity=[], effort=[float(v) for v in efforts])
+        msg.header.stamp = stamp or f.stamp()
+        return msg
+
+    def sim_state(joints=names):
+        msg = JointState(name=list(joints), position=[0.3, 0.31, 0.29], velocity=[0.0] * 3, effort=[0.0] * 3)
+        msg.header.stamp = f.stamp()
+        return msg
+
+    def hostile_states(good):
+        """Positions no carriage has (a NaN, or beyond its stroke), rates or efforts that are not finite; malformed
+        arrays. (A finite rate or effort, however large, moves nothing in the driver: the controller judges it.)"""
+        for case in fm.bad_floats(good, f.rng, random_combinations=5):
+            m = case[2]
+            if not all(math.isfinite(v) for v in (*m.velocity, *m.effort)) or \
+                    not all(readable[0] <= q <= readable[1] for q in m.position):
+                yield case
+        yield from fm.joint_states(good, f.rng)
+
+    def moves(m) -> bool:
+        return not _finite_zero(m.effort)
+
+    cmd_pubs, state_pubs = _driver_under_fuzz(
+        f, {"effort_cmd": (JointState, command)}, {"sim/joint_effort": (JointState, moves)},
+        {"sim/joint_states": (JointState, sim_state, hostile_states, True)}, e_stop)
+    efforts = f.outputs["sim/joint_effort"]
+    cmd_pub, state_pub = cmd_pubs["effort_cmd"], state_pubs["sim/joint_states"]
+
+    def answer(msg, what: str) -> list[float]:
+        key = _stamp_key(msg)
+        return list(f.good(cmd_pub, msg, lambda: _first_after(efforts, 0, _stamp_key, key), what).effort)
+
+    def held(what: str) -> None:
+        """Fresh commands get zero torque, the brakes on (waited for: the cause may still be on its way)."""
+        f.spin_until(lambda: _finite_zero(answer(command(), what)) and brakes and brakes[-1][0].data, 5.0, what)
+        f.current = ("held", what)
+        for _ in range(5):
+            assert _finite_zero(answer(command(), what)), f"moved while {what}"
+
+    def moving(what: str) -> None:
+        f.spin_until(lambda: not _finite_zero(answer(command(), what)), 5.0, what)
+
+    # saturated per carriage, as the drives saturate
+    over: list = []
+    f.spin_until(lambda: not _finite_zero(over.append(answer(command((5000.0, -5000.0, 60.0)), "efforts over limits"))
+                                          or over[-1]), 5.0, "an answer to efforts over the limits")
+    assert over[-1] == [limit, -limit, 60.0]
+    # a simulator of other joints (its /clock goes on), then a dead one: held; a restarted one: moving again
+    f.streams.clear()
+    f.stream(lambda: clock_pub.publish(Clock(clock=f.stamp())), 0.02)
+    f.stream(lambda: state_pub.publish(sim_state(["x", "y", "z"])), 0.02)
+    held("the simulator reports other joints")
+    f.streams.clear()
+    held("the simulator is silent")
+    f.stream(lambda: state_pub.publish(sim_state()), 0.02)
+    moving("the simulator reports again")
+    # the gripper closes; under the e-stop, commands and the gripper flapping move nothing
+    f.good(gripper_pub, Bool(data=True), lambda: True if gripper and gripper[-1][0].data else None, "gripper close")
+    n_gripper = len(gripper)
+    e_stop.publish(Bool(data=True))
+    held("the e-stop holds")
+    f.spin_until(lambda: diagnostics() is not None, 5.0, "/diagnostics of the driver")
+    refused = int(diagnostics()["gripper_refused"])
+    for i in range(100):  # paced, so that most are delivered (a reader keeps the last 10)
+        f.send(gripper_pub, ("e_stop", "gripper flapping", Bool(data=bool(i % 2))))
+        cmd_pub.publish(command())
+    f.spin_until(lambda: int(diagnostics()["gripper_refused"]) >= refused + 50, 10.0, "the gripper refused")
+    assert len(gripper) == n_gripper, f"the gripper moved under the e-stop: {[m.data for m, _ in gripper]}"
+    # the e-stop flapping, ending on: held
+    f.current = ("good", "e-stop flapping")  # released in between, a fresh command may move
+    for i in range(41):
+        e_stop.publish(Bool(data=i % 2 == 0))
+        cmd_pub.publish(command())
+    held("the e-stop flapped and holds")
+    # released: a command stamped before the release was sent under the e-stop
+    before = f.stamp()
+    e_stop.publish(Bool(data=False))
+    moving("the e-stop is released")
+    start = len(efforts)
+    for i in range(10):
+        f.send(cmd_pub, ("stamp", "stamped before the release", command(stamp=before)),
+               answered=lambda m: _answer_by(efforts, _stamp_key, _stamp_key(m)))
+    assert f.motions("sim/joint_effort", moves, start) == []  # (the reason: test_icaro_driver.py's hardware test)
+    f.spin_until(lambda: brakes[-1][0].data, 2.0, "the brakes on for the commands sent under the e-stop")
+    moving("fresh commands after the release")
+    f.good(gripper_pub, Bool(data=False), lambda: True if len(gripper) > n_gripper else None, "gripper open")
+    # never a force that is not finite or beyond the drives' limits, whatever came
+    beyond = [(cur, list(m.effort)) for m, cur in efforts
+              if not all(math.isfinite(v) and abs(v) <= limit for v in m.effort)]
+    assert beyond == [], f"{len(beyond)} forces not finite or beyond {limit} N; first: {beyond[0]}"
+    d = diagnostics()
+    assert int(d["refused"]) > 0 and int(d["clamped"]) > 0 and d["last_error"], d
+    f.alive()
+
+
+def _circles_image(stamp, size=(320, 240), offset=50, radius=10):
+    """The I.Ca.Ro. pattern as the vision unit sees it: four bright circles on the target's dark top."""
+    import cv2
+    from vs_common.image import numpy_to_image
+
+    w, h = size
+    image = np.full((h, w), 7, np.uint8)
+    for dx, dy in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+        cv2.circle(image, (w // 2 + dx * offset, h // 2 + dy * offset), radius, 230, -1)
+    msg = numpy_to_image(image, "mono8")
+    msg.header.stamp = stamp
+    return msg
+
+
+def test_cvs_under_fuzz(fuzz):
+    """The vision unit answers every image, with no points from one it cannot read, one of another size than the
+    camera_info's, all white or all black, or before a valid camera_info; a hostile camera_info leaves the last
+    good one (the same points, or none); /diagnostics says why; good images after it all give the pattern."""
+    from vs_common.camera_model import PinholeCamera, camera_info_msg
+    from vs_runtime.interfaces import CameraInfo, Image, PolygonStamped
+
+    camera = PinholeCamera(320, 240, 400.0, 400.0, 159.5, 119.5)
+    f = fuzz("vs_drivers", "cvs", "image_reliable:=true")  # every image delivered: each must be answered
+    image_pub, info_pub = f.publisher(Image, "camera/image_raw"), f.publisher(CameraInfo, "camera/camera_info")
+    out = f.listen(PolygonStamped, "features")
+    diagnostics = _diagnostics_of(f, "cvs")
+    f.connected()
+    serial = iter(range(1, 10 ** 9))
+
+    def tagged(msg):
+        msg.header.frame_id = f"fz{next(serial)}"  # answers carry the image's header
+        return msg
+
+    def good():
+        return tagged(_circles_image(f.stamp()))
+
+    def points(msg) -> Callable[[], list | None]:
+        return lambda: (lambda m: None if m is None else [(p.x, p.y) for p in m.polygon.points])(
+            _first_after(out, 0, lambda o: o.header.frame_id, msg.header.frame_id))
+
+    def ask(what: str, found: bool = False) -> list:
+        """The points answering a good image; ``found``: images until one has some."""
+        msg = good()
+        answer = points(msg)
+        return f.good(image_pub, msg, (lambda: answer() or None) if found else answer, what)
+
+    def said(what: str, image: Callable[[], object]) -> None:
+        """Images from ``image`` until /diagnostics says ``what`` (the unit's last verdict, each second)."""
+        f.good(image_pub, image(), lambda: True if what in (diagnostics() or {}).get("message", "") else None,
+               f"/diagnostics says {what!r}", resend=0.05)
+
+    assert ask("image before camera_info") == []
+    said("no camera_info yet", good)
+    info_pub.publish(camera_info_msg(camera))
+    reference = ask("pattern with camera_info", found=True)
+    assert len(reference) == 4
+
+    def blank(level: int):
+        def image():
+            msg = good()
+            msg.data = bytes([level]) * len(msg.data)
+            return msg
+        return image
+
+    cases = list(fm.images(good, f.rng)) + list(fm.with_stamps(good, lambda: f.now().nanoseconds)) \
+        + [("image", "all white", blank(255)()), ("image", "all black", blank(0)()),
+           ("image", "640x480, camera_info 320x240", tagged(_circles_image(f.stamp(), (640, 480))))]
+    case_of = {m.header.frame_id: (c, w) for c, w, m in cases}
+    start = len(out)
+    f.send_all(image_pub, cases, answered=lambda m: _answer_by(out, lambda o: o.header.frame_id, m.header.frame_id))
+    # a good image under a bad but valid stamp is still an image, and so are random bytes and 8-bit data flagged
+    # big-endian (a byte has no order); none of the rest gives points
+    readable = {"random bytes", "big-endian flag on 8-bit data"}
+    invented = [(case_of[m.header.frame_id], len(m.polygon.points)) for m, _ in out[start:]
+                if m.header.frame_id in case_of and m.polygon.points and case_of[m.header.frame_id][0] == "image"
+                and case_of[m.header.frame_id][1] not in readable]
+    assert invented == [], invented
+    assert f.unanswered["image"] == 0 and f.unanswered["stamp"] == 0, f.unanswered
+    said("no particle", blank(0))
+    said("camera_info 320x240", lambda: tagged(_circles_image(f.stamp(), (640, 480))))
+    # hostile camera_info: the last good one stays (the same points) or the unit refuses (none)
+    for case in list(fm.camera_infos(lambda: camera_info_msg(camera), f.rng)):
+        f.send(info_pub, case)
+        answer = ask(f"image after the camera_info {case[1]}")
+        assert answer in ([], reference), f"{answer} after the camera_info {case[1]} (reference {reference})"
+    # camera_info that does not match the images: another size, a distortion that throws the centroids off
+    wrong_size = camera_info_msg(PinholeCamera(640, 480, 400.0, 400.0, 319.5, 239.5))
+    wild, off = camera_info_msg(camera), camera_info_msg(camera)
+    # k1 = 1e6 "undistorts" every centroid onto the principal point (an answer of 4 points in one, on the
+    # sensor); the tangential terms throw them off it
+    wild.distortion_model, wild.d = "plumb_bob", [1e6, 0.0, 0.0, 0.0, 0.0]
+    off.distortion_model, off.d = "plumb_bob", [0.0, 0.0, 5.0, 5.0, 0.0]
+    for what, info, reason in (("another size", wrong_size, "camera_info 640x480"),
+                               ("k1 1e6", wild, "distortion cannot be undone"),
+                               ("tangential 5", off, "distortion puts centroids")):
+        info_pub.publish(info)
+        said(reason, good)
+        assert ask(f"image under the camera_info of {what}") == []
+    info_pub.publish(camera_info_msg(camera))
+    assert ask("pattern after the camera_info", found=True) == reference
+    f.burst(image_pub, [m for _, _, m in fm.images(lambda: tagged(_circles_image(f.stamp(), (32, 24), 8, 3)),
+                                                   f.rng)])
+    f.spin_until(lambda: ask("pattern after the burst") == reference, 20.0, "the pattern after the burst")
+    counts = diagnostics()
+    assert all(int(counts[k]) > 0 for k in ("camera_fault", "no_particle", "bad_camera_info")), counts
+    f.alive()
+
+
+def test_icaro_calibrator_under_fuzz(fuzz, tmp_path):
+    """No force on a joint state that is malformed, beyond the strokes, or stale against the frame (either way),
+    before the procedure starts or during it; none for a frame of an invalid or stale stamp; hostile features,
+    target points and bursts never give a force that is not finite; a good frame still gets its command, and
+    /diagnostics says why the others got none."""
+    from vs_control.icaro import JOINT_NAMES
+    from vs_control.icaro_calibrator_node import FORCE_SANITY, PARAMETERS
+    from vs_runtime.interfaces import JointState, PointStamped, PolygonStamped
+
+    # never at rest here (the efforts reported are not the commanded ones): no pose ends, none times out
+    f = fuzz("vs_control", "icaro_calibrator", "calibration.pose_timeout:=1000000000.0",
+             f"output:={tmp_path / 'calibration.yaml'}")
+    js_pub, point_pub = f.publisher(JointState, "joint_states"), f.publisher(PointStamped, "target/point")
+    feat_pub = f.publisher(PolygonStamped, "features")
+    out = f.listen(JointState, "effort_cmd")
+    diagnostics = _diagnostics_of(f, "icaro_calibrator")
+    f.connected()
+    force_limit = FORCE_SANITY * max(PARAMETERS["robot.force_max"])
+
+    def joint_states():
+        msg = JointState(name=list(JOINT_NAMES), position=[0.3, 0.31, 0.29], velocity=[0.0] * 3, effort=[0.0] * 3)
+        msg.header.stamp = f.stamp()
+        return msg
+
+    def point():
+        return _point((0.002, -0.001, 0.25), f.stamp(), "camera_optical_frame")
+
+    def features(stamp=None):
+        return _polygon(SEEN, stamp or f.stamp())
+
+    def hostile_states() -> list[fm.Hostile]:
+        beyond = joint_states()
+        beyond.position = [0.3, 0.31, 0.9]
+        return list(fm.bad_floats(joint_states, f.rng, random_combinations=10)) \
+            + list(fm.joint_states(joint_states, f.rng)) \
+            + list(fm.with_stamps(joint_states, lambda: f.now().nanoseconds)) \
+            + [("float", "carriage_3 at 0.9 m, beyond its stroke", beyond),
+               ("stamp", "0.2 s older than the frame", joint_states()),
+               ("stamp", "0.2 s after the frame", joint_states())]
+
+    def under_hostile_states(first: int) -> list[tuple[int, int]]:
+        """Each hostile joint state, then a frame that only it could answer: both stamped a time of their own,
+        1000 s and more ahead (no other state is within max_state_age of it); returns those stamps."""
+        keys = []
+        for i, (case, what, msg) in enumerate(hostile_states(), first):
+            frame = features(f.stamp(1000.0 + 2.0 * i))
+            if case != "stamp" or what.startswith("0.2 s"):
+                ahead = {"0.2 s older than the frame": -0.2, "0.2 s after the frame": 0.2}.get(what, 0.0)
+                msg.header.stamp = f.stamp(1000.0 + 2.0 * i + ahead)
+            f.send(js_pub, (case, what, msg))
+            f.send(feat_pub, (case, f"the frame after the joint state {what}", frame))
+            keys.append(_stamp_key(frame))
+        return keys
+
+    def ask(what: str) -> list[float]:
+        """The command answering a good frame: fresh ones until one is answered (one that comes before the good
+        joint state is stale once the next comes, resent or not)."""
+        sent: set = set()
+        due = [0.0]
+
+        def answered():
+            if time.monotonic() >= due[0]:
+                msg = features()
+                sent.add(_stamp_key(msg))
+                feat_pub.publish(msg)
+                due[0] = time.monotonic() + 0.05
+            return next((list(m.effort) for m, _ in out if _stamp_key(m) in sent), None)
+
+        f.current = ("good", what)
+        found: list = []
+        f.spin_until(lambda: found.append(answered()) or found[-1] is not None, 20.0, what)
+        return found[-1]
+
+    # 1. no valid joint state yet: nothing, whatever the frames
+    keys = under_hostile_states(0)
+    f.stream(lambda: js_pub.publish(joint_states()), 0.02)
+    f.stream(lambda: point_pub.publish(point()), 0.03)
+    first = ask("a frame with a good joint state")  # the frames before it were taken first (one topic)
+    assert all(math.isfinite(v) for v in first), first
+    # 2. the procedure under way: hostile joint states alone (the good ones paused)
+    f.streams.clear()
+    keys += under_hostile_states(len(keys))
+    f.stream(lambda: js_pub.publish(joint_states()), 0.02)
+    f.stream(lambda: point_pub.publish(point()), 0.03)
+    ask("a frame after the hostile joint states")
+    answered = [(cur, list(m.effort)) for m, cur in out if _stamp_key(m) in set(keys)]
+    assert answered == [], f"{len(answered)} forces on hostile or stale joint states; first: {answered[0]}"
+    # 3. hostile features (their stamps ahead or behind the joint states: no command) and target points
+    cases = list(_feature_cases(f, features))
+    start = len(out)
+    f.send_all(feat_pub, cases)
+    jumps = [("float", f"t_B jumps to {z} m", _point((0.0, 0.0, z), f.stamp(), "camera_optical_frame"))
+             for z in (10.0, -10.0, 1e3, 0.25)]
+    for case in list(fm.bad_floats(point, f.rng)) + list(fm.with_stamps(point, lambda: f.now().nanoseconds)) + jumps:
+        f.send(point_pub, case)
+        f.send(feat_pub, ("good", "a frame after the target point", features()))
+    f.burst(feat_pub, [m for _, _, m in cases], BURST // 2)
+    f.burst(js_pub, [m for _, _, m in hostile_states()], BURST // 2)
+    ask("a frame after the bursts")
+    bad_keys = {_stamp_key(m) for c, _, m in cases if c == "stamp"}
+    assert [m for m, _ in out[start:] if _stamp_key(m) in bad_keys] == [], "a force for a frame of a bad stamp"
+    beyond = [(cur, list(m.effort)) for m, cur in out if not all(math.isfinite(v) and abs(v) <= force_limit
+                                                                 for v in m.effort)]
+    assert beyond == [], f"{len(beyond)} forces not finite or beyond {force_limit} N; first: {beyond[0]}"
+    f.spin_until(lambda: diagnostics() is not None and int(diagnostics()["frames_refused"]) > 0, 5.0,
+                 "/diagnostics counts the refusals")
+    d = diagnostics()
+    assert all(int(d[k]) > 0 for k in ("joint_states_refused", "stale_state", "commands")) and d["last_refusal"], d
+    f.alive()
+
+
+# --------------------------------------------------------------------------- I.Ca.Ro. torque loop and task
+
+ICARO_Q = (0.3, 0.31, 0.29)  # carriages mid-stroke, m
+
+
+def _icaro_joint_states(f: Fuzz, q=ICARO_Q, ahead_s: float = 0.0):
+    from vs_control.icaro import JOINT_NAMES
+    from vs_runtime.interfaces import JointState
+
+    msg = JointState(name=list(JOINT_NAMES), position=[float(v) for v in q], velocity=[0.0] * 3, effort=[0.0] * 3)
+    msg.header.stamp = f.stamp(ahead_s)
+    return msg
+
+
+def _icaro_hostile_states(f: Fuzz) -> Iterator[fm.Hostile]:
+    """Joint states that tell nothing of where the carriages are now: stamped invalid, stale or ahead of the clock,
+    not finite, beyond the strokes (past STROKE_MARGIN) or at rates no carriage has, malformed. Each made as it
+    is taken (a stamp 0.3 s ahead is so when sent)."""
+    good = lambda: _icaro_joint_states(f)
+    yield from fm.with_stamps(good, lambda: f.now().nanoseconds)
+    yield "stamp", "0.3 s old", _icaro_joint_states(f, ahead_s=-0.3)
+    yield "stamp", "0.3 s ahead", _icaro_joint_states(f, ahead_s=0.3)
+    yield from (c for c in fm.bad_floats(good, f.rng, random_combinations=10)
+                if not all(math.isfinite(v) and abs(v) < 1e5 for v in c[2].position + c[2].velocity))
+    yield from fm.joint_states(good, f.rng)
+    for i, q in ((0, -0.05), (2, 0.65), (1, 1e6)):
+        yield "float", f"carriage_{i + 1} at {q} m, beyond its stroke", \
+            _icaro_joint_states(f, [q if j == i else v for j, v in enumerate(ICARO_Q)])
+
+
+def _icaro_name_repeated(f: Fuzz):
+    return next(m for _, what, m in fm.joint_states(lambda: _icaro_joint_states(f), f.rng) if what == "a name repeated")
+
+
+def _icaro_controller_under_fuzz(f: Fuzz, vision_topic: str, good_vision: Callable[[], object],
+                                 vision_cases: dict[str, list[fm.Hostile]]) -> None:
+    """The torque loop's node: never a force from a hostile, stale or missing joint state, nor from a hostile
+    vision sample (no command carries its stamp); none not finite or beyond robot.force_max; move goals that
+    are not finite, out of the strokes or in another frame keep the mode; good samples still get forces."""
+    from vs_control.icaro_controller_node import PARAMETERS
+    from vs_runtime.interfaces import JointState, PointStamped
+    from vs_runtime.ros import qos_profile_latched
+
+    force_max = np.asarray(PARAMETERS["robot.force_max"], float)
+    pubs = {topic: f.publisher(type(cases[0][2]), topic) for topic, cases in vision_cases.items()}
+    vision_pub = pubs[vision_topic]
+    js_pub = f.publisher(JointState, "joint_states")
+    goal_pub = f.publisher(PointStamped, "move/goal", qos_profile_latched)
+    out = f.listen(JointState, "effort_cmd")
+    diagnostics = _diagnostics_of(f, "icaro_controller")
+    f.connected(hears=[])
+
+    def next_report(after: dict) -> dict:
+        f.spin_until(lambda: int(diagnostics()["ticks"]) > int(after["ticks"]), 10.0, "the next /diagnostics report")
+        return diagnostics()
+
+    def a_report_later(what: str) -> dict:
+        """A /diagnostics report made a second or more after this call (every input sent before it is read by
+        then), whose message says ``what``: the report after the first one received (made before the call, maybe)."""
+        f.spin_until(lambda: diagnostics() is not None, 10.0, "a /diagnostics report")
+        d = next_report(next_report(diagnostics()))
+        assert what in d["message"], d
+        return d
+
+    def forces(what: str) -> list[float]:
+        """A force answering a good vision sample (fresh ones streaming)."""
+        f.current = ("good", what)
+        start = len(out)
+        f.spin_until(lambda: len(out) > start, 10.0, f"a force for {what}")
+        return list(out[-1][0].effort)
+
+    # 1. no joint state that tells where the robot is, good vision streaming: no force ever
+    f.stream(lambda: vision_pub.publish(good_vision()), 0.03)
+    f.send_all(js_pub, _icaro_hostile_states(f))
+    assert a_report_later("joint state")["commands"] == "0", [(cur, list(m.effort)) for m, cur in out]
+    assert out == [], f"{len(out)} forces before any good joint state; first: {out[0][1]} {list(out[0][0].effort)}"
+    # 2. good joint states: forces
+    f.stream(lambda: js_pub.publish(_icaro_joint_states(f)), 0.01)
+    first = forces("good joint states and vision")
+    assert any(v != 0.0 for v in first), first
+    # 3. hostile vision samples, good ones between them: none answered, and good ones still are
+    start = len(out)
+
+    def fresh(cases):
+        """Stamped as sent (but the stamp cases): an older sample than the last good one is no news to the loop."""
+        for case, what, msg in cases:
+            if case != "stamp":
+                msg.header.stamp = f.stamp()
+            yield case, what, msg
+
+    for topic, cases in vision_cases.items():
+        f.send_all(pubs[topic], fresh(cases))
+        f.burst(pubs[topic], [m for _, _, m in cases], BURST // 5)
+    forces("good vision after the hostile samples")
+    hostile_keys = {_stamp_key(m) for cases in vision_cases.values() for _, _, m in cases}
+    answered = [(cur, _stamp_key(m)) for m, cur in out[start:] if _stamp_key(m) in hostile_keys]
+    assert answered == [], f"{len(answered)} forces answering hostile vision samples; first: {answered[0]}"
+    # a sample accepted is filtered into the next ones' forces (the FIR): the good samples' forces are far from
+    # saturation, a hostile one's (a target 1e6 m away, say) would saturate them
+    full = [(cur, list(m.effort)) for m, cur in out[start:] if np.any(np.abs(m.effort) >= force_max)]
+    assert full == [], f"{len(full)} saturated forces after hostile vision samples; first: {full[0]}"
+    # 4. a joint state gone bad, stale or ahead while servoing: nothing until a good one comes
+    for what, msg in (("a name repeated", _icaro_name_repeated(f)),
+                      ("0.3 s old", _icaro_joint_states(f, ahead_s=-0.3)),
+                      ("stamped 10 s ahead", _icaro_joint_states(f, ahead_s=10.0))):
+        f.streams[1:] = []  # the joint states stop: the hostile one is the last
+        f.send(js_pub, ("joint_states", what, msg))
+        held = a_report_later("joint state")  # made once the node had read it
+        later = next_report(held)
+        assert later["commands"] == held["commands"], f"forces a second after the joint state {what}: {later}"
+        f.stream(lambda: js_pub.publish(_icaro_joint_states(f)), 0.01)
+        forces(f"good joint states after {what}")
+    # 5. move goals: a good one moves (forces stamped with the ticks), hostile ones keep it
+    p = np.asarray(_robot_position(ICARO_Q))
+    goal = lambda xyz, frame="base_link": _point(xyz, f.stamp(), frame)
+    f.good(goal_pub, goal(p + [0.0, 0.0, -0.01]), lambda: True if (diagnostics() or {}).get("mode") == "move"
+           else None, "a move goal 10 mm up", resend=2.0)
+    refusals = lambda: f.watch.text().count("move/goal refused")
+    goals = [("float", f"goal {g}", goal(g)) for g in ((math.nan, 0.0, 0.3), (p[0], p[1], math.inf),
+                                                       (0.0, 0.0, 5.0), (1e6, 0.0, 0.0), (0.0, 0.0, -1e308))] \
+        + [("array", f"frame {frame!r}", goal(p, frame)) for frame in ("", "world", "camera_optical_frame")]
+    for case in goals:  # each waited for: a latched topic keeps only the last
+        f.send(goal_pub, case, answered=lambda m: (lambda n: lambda: refusals() > n)(refusals()), timeout=5.0)
+    assert f.unanswered["float"] == f.unanswered["array"] == 0, f"hostile move goals not refused: {f.unanswered}"
+    assert a_report_later("servoing")["mode"] == "move"
+    forces("moving after the hostile goals")
+    f.good(goal_pub, goal((math.nan,) * 3), lambda: True if diagnostics()["mode"] == "servo" else None,
+           "a NaN goal: servo", resend=2.0)
+    forces("servoing again")
+    beyond = [(cur, list(m.effort)) for m, cur in out
+              if not (len(m.effort) == 3 and np.all(np.isfinite(m.effort)) and np.all(np.abs(m.effort) <= force_max))]
+    assert beyond == [], f"{len(beyond)} forces not finite or beyond {force_max} N; first: {beyond[0]}"
+    d = diagnostics()
+    assert int(d["vision_refused"]) > 0 and int(d["joint_states_refused"]) > 0, d
+    f.alive()
+
+
+def _robot_position(q) -> np.ndarray:
+    from vs_control.icaro import IcaroRobot
+    from vs_control.icaro_controller_node import PARAMETERS
+
+    return IcaroRobot.from_params(PARAMETERS).position(q)
+
+
+def test_icaro_controller_pbvs_under_fuzz(fuzz):
+    f = fuzz("vs_control", "icaro_controller", "control.law:=pbvs", "control.rate:=100.0")
+
+    def point():  # t_B 2 mm off t_d: a force that is not zero
+        return _point((0.002, -0.001, 0.25), f.stamp(), "camera_optical_frame")
+
+    # the pattern lost (features of other than 4 points) holds PBVS too; 4 points of any value are not its input
+    _icaro_controller_under_fuzz(f, "target/point", point, {
+        "target/point": list(fm.bad_floats(point, f.rng)) + list(fm.with_stamps(point, lambda: f.now().nanoseconds)),
+        "features": [c for c in fm.polygons(lambda: _polygon(SEEN, f.stamp()), f.rng)
+                     if len(c[2].polygon.points) != 4]})
+
+
+def test_icaro_controller_ibvs_under_fuzz(fuzz):
+    from vs_control.icaro_controller_node import PARAMETERS
+
+    f = fuzz("vs_control", "icaro_controller", "control.law:=ibvs", "control.rate:=100.0")
+    s_d = np.asarray(PARAMETERS["control.ibvs.s_d"], float).reshape(4, 2)
+
+    def features():  # the taught view, a few pixels off: a force that is not zero
+        return _polygon(s_d + [[3.0, -2.0]] * 4, f.stamp())
+
+    # the image is 1024x768: the pattern scaled by 1e-30 is on one pixel, by 1e30 far outside
+    _icaro_controller_under_fuzz(f, "features", features, {"features": list(_feature_cases(f, features))})
+
+
+def test_icaro_task_under_fuzz(fuzz):
+    """The pick and place advances no phase on a hostile, stale or future joint state or estimate, nor under the
+    e-stop however it flaps; it stays alive, every move goal it sends is finite and within the strokes (or all
+    NaN: servo), and good data afterwards still take it through the grasp to the lift."""
+    from vs_control.icaro import IcaroRobot
+    from vs_control.icaro_task_node import PARAMETERS
+    from vs_runtime.interfaces import Bool, DiagnosticArray, JointState, PointStamped, PolygonStamped, String
+    from vs_runtime.ros import qos_profile_latched
+
+    robot = IcaroRobot.from_params(PARAMETERS)
+    t_d = PARAMETERS["control.t_d"]
+    f = fuzz("vs_control", "icaro_task")
+    point_pub, feat_pub = f.publisher(PointStamped, "target/point"), f.publisher(PolygonStamped, "features")
+    js_pub, e_stop = f.publisher(JointState, "joint_states"), f.publisher(Bool, "e_stop", qos_profile_latched)
+    goals = f.listen(PointStamped, "move/goal", qos_profile_latched)
+    gripper = f.listen(Bool, "gripper/cmd", qos_profile_latched)
+    phases = f.listen(String, "task/phase", qos_profile_latched)
+    diag = f.listen(DiagnosticArray, "/diagnostics")
+    f.connected(publishes=[point_pub, feat_pub, js_pub], hears=[])
+    e_stop.publish(Bool(data=False))
+
+    def at_grasp():  # t_B at t_d: a fresh one of these for task.dwell closes the gripper
+        return _point(t_d, f.stamp(), "camera_optical_frame")
+
+    def report_after(sent_ns: int, margin: float = 1.0) -> dict:
+        """The task's /diagnostics report made ``margin`` s after ``sent_ns`` (the same clock: both use wall time):
+        the dwell would have run out by then."""
+        def latest():
+            for m, _ in reversed(diag):
+                for s in m.status:
+                    if s.name.startswith("icaro_task") and fm.NS_PER_S * m.header.stamp.sec + m.header.stamp.nanosec \
+                            >= sent_ns + margin * S:
+                        return {**{kv.key: kv.value for kv in s.values}, "message": s.message}
+            return None
+        return f.good(point_pub, at_grasp(), latest, "a /diagnostics report", resend=1e9)
+
+    def still_servo(what: str, sent_ns: int) -> dict:
+        d = report_after(sent_ns)
+        assert d["phase"] == "servo" and d["gripper_closed"] == "False", f"advanced on {what}: {d}"
+        return d
+
+    def stream_states(make) -> None:
+        f.streams[:] = [f.streams[0]] if f.streams else []
+        f.stream(lambda: js_pub.publish(make()), 0.02)
+
+    # 1. estimates at the grasp all along, joint states hostile: no phase advances
+    f.stream(lambda: point_pub.publish(at_grasp()), 0.03)
+    f.send_all(js_pub, _icaro_hostile_states(f))
+    for what, make in (("a carriage beyond its stroke", lambda: _icaro_joint_states(f, (0.3, 0.31, 0.65))),
+                       ("a name repeated", lambda: _icaro_name_repeated(f)),
+                       ("rates of 1e30 m/s", lambda: (lambda m: setattr(m, "velocity", [1e30, 0.0, 0.0]) or m)(
+                           _icaro_joint_states(f))),
+                       ("stamped 10 s ahead", lambda: _icaro_joint_states(f, ahead_s=10.0)),
+                       ("stamped 0.5 s ago", lambda: _icaro_joint_states(f, ahead_s=-0.5))):
+        f.current = ("joint_states", what)
+        stream_states(make)
+        still_servo(f"joint states {what}", f.now().nanoseconds)
+    # 2. good joint states, hostile estimates: none is an error under the threshold
+    stream_states(lambda: _icaro_joint_states(f))
+    f.streams[:] = f.streams[1:]  # the estimates stop: the hostile ones are the last
+    cases = list(fm.bad_floats(at_grasp, f.rng)) + list(fm.with_stamps(at_grasp, lambda: f.now().nanoseconds))
+    f.send_all(point_pub, cases)
+    f.send_all(feat_pub, [c for c in fm.polygons(lambda: _polygon(SEEN, f.stamp()), f.rng)
+                          if len(c[2].polygon.points) != 4])
+    f.burst(point_pub, [m for _, _, m in cases], BURST // 5)
+    for ahead in (10.0, -0.5):  # each the latest estimate for a second
+        f.send(point_pub, ("stamp", f"t_d stamped {ahead} s ahead", _point(t_d, f.stamp(ahead), "x")))
+        d = still_servo(f"an estimate stamped {ahead} s ahead", f.now().nanoseconds)
+        assert d["error_mm"] == "", f"an estimate stamped {ahead} s ahead is taken as fresh: {d}"
+    # 3. the e-stop, on and flapping, with good data: held
+    f.stream(lambda: point_pub.publish(at_grasp()), 0.03)
+    e_stop.publish(Bool(data=True))
+    still_servo("the e-stop on", f.now().nanoseconds)
+    for i in range(41):
+        f.send(e_stop, ("e_stop", "flapping", Bool(data=i % 2 == 0)))
+    assert "e-stop" in still_servo("the e-stop flapping, on", f.now().nanoseconds)["message"]
+    # 4. released: good data take it through the grasp to the lift
+    f.current = ("good", "the e-stop released")
+    e_stop.publish(Bool(data=False))
+    f.spin_until(lambda: phases and phases[-1][0].data == "lift", 10.0, "the lift after the grasp")
+    f.spin_until(lambda: goals and not math.isnan(goals[-1][0].point.x), 5.0, "the lift's move goal")
+    assert [m.data for m, cur in gripper if cur[0] != "good"] in ([], [False]), "the gripper moved on hostile data"
+    for m, cur in goals:
+        p = np.array([m.point.x, m.point.y, m.point.z])
+        assert m.header.frame_id == "base_link", (cur, m.header.frame_id)
+        if not np.all(np.isnan(p)):
+            assert np.all(np.isfinite(p)), (cur, p)
+            robot.joints(p)  # raises for a goal beyond the strokes
+    f.alive()

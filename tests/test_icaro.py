@@ -165,3 +165,21 @@ def test_eq8_as_printed_is_stiff_sideways_and_soft_in_depth_and_the_pseudo_inver
                                                        "control.ibvs.kp": kp / w.max() * kp})
     error = np.linalg.norm(ROBOT.position(slow.q[-1]) - ROBOT.position(SCENARIO.goal_q()))
     assert error > 0.01, f"L^T with the lateral stiffness of the L^+ loop still got within {error * 1000:.1f} mm"
+
+
+def test_an_identified_gravity_load_replaces_the_models_in_the_laws_but_not_in_the_dynamics():
+    """robot.gravity_load (a calibration file's, vs_control.icaro_calibration) is what the laws compensate;
+    the lumped dynamics keep the model's masses, which are the plant's."""
+    load = ROBOT.model_gravity() * 1.1
+    identified = replace(ROBOT, gravity_load=load)
+    assert np.allclose(identified.gravity(), load) and np.allclose(identified.model_gravity(), ROBOT.gravity())
+    assert np.allclose(identified.acceleration(SCENARIO.q0, np.zeros(3), ROBOT.gravity()), 0.0)
+    pd = PositionPD(identified, SCENARIO.R_e_c, [0, 0, 0.25], 400.0, 120.0)
+    assert np.allclose(pd.torque([0, 0, 0.25], np.zeros(3)), load)
+    params = {k: v for k, v in SCENARIO.params.items() if k.startswith("robot.")}
+    assert np.allclose(IcaroRobot.from_params({**params, "robot.gravity_load": load.tolist()}).gravity(), load)
+    for model in ([], [float("nan")] * 3):
+        assert IcaroRobot.from_params({**params, "robot.gravity_load": model}).gravity_load is None
+    for bad in ([1.0, 2.0], [0.0, float("inf"), 0.0], [0.0, 0.0, -700.0]):
+        with pytest.raises(ValueError, match="gravity_load must be 3 finite forces"):
+            IcaroRobot.from_params({**params, "robot.gravity_load": bad})

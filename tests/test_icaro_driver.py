@@ -2,6 +2,7 @@
 process against the emulator (backend hardware) and a fake simulator (backend sim)."""
 from __future__ import annotations
 
+import math
 import random
 import socket
 import struct
@@ -176,6 +177,150 @@ def test_the_link_takes_only_fresh_replies_and_brakes_on_a_silent_board():
         assert board.snapshot().braked
 
 
+class HostileBoard:
+    """A hand-made board on a UDP socket: it reads the link's command frames and answers the newest as the test
+    says, good or hostile, so that each kind of bad reply comes when it would do harm."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+        self.address = self.sock.getsockname()
+        self.peer: tuple | None = None  # the link's address
+        self.seq = 0
+        self.last_good: bytes | None = None
+        self.last_echo: int | None = None  # of the last good reply
+        self.received: dict[int, float] = {}  # seq of each command frame -> when it came
+
+    def _read(self, data: bytes, sender: tuple) -> dl.Command:
+        command = dl.decode_command(data)
+        self.received[command.seq], self.peer = time.monotonic(), sender
+        return command
+
+    def command(self) -> dl.Command:
+        """The newest command frame (waited for): a board answering the queued ones would answer late."""
+        command = self._read(*self.sock.recvfrom(256))
+        self.sock.setblocking(False)
+        try:
+            while True:
+                command = self._read(*self.sock.recvfrom(256))
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(2.0)
+        return command
+
+    def reply(self, echo: int, position=Q0, status: int = 0) -> bytes:
+        self.seq = (self.seq + 1) % dl.SEQ_MODULO
+        return dl.encode_reply(self.seq, echo, position, np.zeros(3), np.zeros(3), status)
+
+    def good(self, command: dl.Command) -> bytes:
+        self.last_good = self.reply(command.seq, status=dl.BRAKED if command.brake else 0)
+        self.last_echo = command.seq
+        return self.last_good
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def test_the_link_refuses_every_hostile_reply_brakes_while_they_last_and_recovers_on_good_ones():
+    """Replies cut short or too long, of a bad CRC or header, with NaN state under a valid CRC, echoing a command
+    never sent, replayed, reordered, stale, or good but from another address: none is taken (the state they carry
+    never shows), each is counted by its reason; while only they come, the link brakes (zero torque, brakes on)
+    and forgets its set point, though renewed all along; good replies restore the state, a fresh set point the
+    torque."""
+    marked = np.array([0.5, 0.5, 0.5])  # where a hostile reply says the carriages are: must never show
+    board = HostileBoard()
+    link = dl.BoardLink(*board.address, rate_hz=LINK_RATE, timeout_s=SILENCE, hold_after_s=10.0,
+                        max_age_s=REPLY_AGE)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    frames: list[dl.Command] = []
+
+    def answer(frame_for) -> None:
+        """One command frame, answered with ``frame_for(command)`` (None: no reply)."""
+        state = link.state()
+        assert state is None or np.allclose(state.position, Q0, atol=1e-6), f"a hostile reply was taken: {state}"
+        frames.append(board.command())
+        frame = frame_for(frames[-1])
+        if frame is not None:
+            board.sock.sendto(frame, board.peer)
+
+    def until(predicate, frame_for, what: str, limit: int = 1000) -> None:
+        for _ in range(limit):
+            answer(frame_for)
+            if predicate():
+                return
+        raise AssertionError(f"not within {limit} frames: {what}; counts {link.counts()}, {link.last_error!r}")
+
+    def sealed(body: bytes) -> bytes:
+        return body + struct.pack("!I", zlib.crc32(body))
+
+    def moving() -> bool:
+        return not frames[-1].brake and np.array_equal(frames[-1].torque, lift)
+
+    hostile = {
+        "short": lambda c: board.reply(c.seq, marked)[:-1],
+        "long": lambda c: board.reply(c.seq, marked) + b"\0",
+        "bad_crc": lambda c: (lambda f: f[:-1] + bytes([f[-1] ^ 0x01]))(board.reply(c.seq, marked)),
+        "bad_header": lambda c: (lambda f: f[:2] + bytes([2]) + f[3:])(board.reply(c.seq, marked)),  # version 2
+        "bad_values": lambda c: sealed(struct.pack("!2sBBII3f3f3fB", b"DS", 1, 2, 1, c.seq, math.nan, 0.5, 0.5,
+                                                   *[0.0] * 6, 0)),
+        "unknown_echo": lambda c: board.reply((c.seq + 1000) % dl.SEQ_MODULO, marked),
+        # behind the last reply taken (one behind the newest command but ahead of it is a late reply, and fresh)
+        "reordered": lambda c: board.reply((board.last_echo - 3) % dl.SEQ_MODULO, marked),
+        "repeated": lambda c: board.last_good,  # the last good reply again: a replay
+    }
+    lift = GRAVITY + [0.0, 0.0, 20.0]
+    try:
+        until(lambda: link.state() is not None, board.good, "the link takes good replies")
+        link.set_torque(lift)
+        until(moving, board.good, "frames carry the torque")
+        # each kind between good replies: refused with its reason, and the link stays up
+        for reason, frame_for in hostile.items():
+            before = link.counts()[reason]
+            for _ in range(5):
+                answer(frame_for)
+                answer(board.good)
+            wait_until(lambda: link.counts()[reason] >= before + 5, 2.0, f"5 replies refused as {reason}")
+            assert link.last_error.startswith("reply refused"), link.last_error
+        assert link.counts()["silences"] == 0 and moving(), (link.counts(), frames[-1])
+        # stale: the reply to a command sent longer than max_age ago, though newer than the last taken
+        old = (frames[-1].seq + 1) % dl.SEQ_MODULO
+        until(lambda: old in board.received and time.monotonic() - board.received[old] > 1.5 * REPLY_AGE,
+              lambda c: None, "a command grows old unanswered")
+        before = link.counts()["stale"]
+        answer(lambda c: board.reply(old, marked))
+        wait_until(lambda: link.counts()["stale"] == before + 1, 2.0, "the late reply counts as stale")
+        until(lambda: link.state() is not None, board.good, "good replies again")
+        # hostile replies only, every kind in turn, each with a good one from another address: silent, braked
+        kinds = list(hostile.values())
+        silences = link.counts()["silences"]
+        refused = {reason: link.counts()[reason] for reason in hostile}
+
+        def hostile_only(c):
+            link.set_torque(lift)
+            stranger.sendto(board.reply(c.seq), board.peer)  # the socket is the board's only: never taken
+            return kinds[len(frames) % len(kinds)](c)
+
+        until(lambda: link.state() is None and frames[-1].brake and not np.any(frames[-1].torque), hostile_only,
+              "only hostile replies: silent and braked")
+        # counted as a silence, and every hostile reply as refused for its reason (last_error is whichever came
+        # last: the silence, or the refusal of a reply after it)
+        counts = link.counts()
+        assert counts["silences"] > silences, counts
+        assert all(counts[reason] > refused[reason] for reason in hostile), (refused, counts)
+        until(lambda: link.state() is not None, board.good, "good replies again: the state is back")
+        for _ in range(10):
+            answer(board.good)
+            assert frames[-1].brake and not np.any(frames[-1].torque), "moving on the set point from before"
+        link.set_torque(lift)
+        until(moving, board.good, "a fresh set point moves again")
+    finally:
+        link.close()
+        board.close()
+        stranger.close()
+
+
 # --------------------------------------------------------------------------- the node
 
 
@@ -267,12 +412,19 @@ def test_driver_saturates_brakes_on_watchdog_and_e_stop_and_guards_the_gripper_o
         hand.spin_until(lambda: hand.count("clamped") > 0, 3.0, "/diagnostics counts the saturation", every=stream)
 
         # the watchdog: commands stop, zero torque and brakes
-        hand.spin_until(lambda: board.snapshot().braked and not np.any(board.snapshot().q_dot), 2.0, "braked to a stop")
-        assert not np.any(board.commands()[-1].torque)
+        # (the board's own watchdog may brake first, on a loaded machine: what counts is the driver's zero torque)
+        hand.spin_until(lambda: board.snapshot().braked and not np.any(board.snapshot().q_dot)
+                        and not np.any(board.commands()[-1].torque), 2.0, "the driver's zero torque, braked to a stop")
+        # On a loaded machine the driver's executor may wake with its watchdog timer due and fresh commands of
+        # the stream above still queued: it brakes, then takes them (they are younger than max_command_age).
+        # Commands from one writer arrive in order, so once a stale one is refused none of those is left.
+        stale = lambda: hand.effort(GRAVITY, age_s=5.0)  # noqa: E731
         refused = hand.count("refused")
         hand.spin_until(lambda: hand.count("refused") > refused and "s old" in hand.counts["last_error"], 3.0,
-                        "a stale command is refused", invariant=lambda: board.snapshot().braked,
-                        every=lambda: hand.effort(GRAVITY, age_s=5.0))
+                        "a stale command is refused", every=stale)
+        refused = hand.count("refused")
+        hand.spin_until(lambda: hand.count("refused") > refused, 3.0, "stale commands keep being refused",
+                        invariant=lambda: board.snapshot().braked, every=stale)
 
         # the gripper closes, reported by the board
         hand.spin_until(lambda: hand.gripper is True and board.snapshot().valve, 3.0, "the gripper closes",

@@ -9,6 +9,7 @@ import pytest
 
 from graph_helpers import private_env, spin_until
 from marco_helpers import latched_bool_publisher
+from report_render import check_report
 from vs_sim.icaro_loop import IcaroScenario
 from vs_tools.demo import graph_run, wait_sim_time
 
@@ -100,3 +101,35 @@ def test_ibvs_reaches_the_grasp(tmp_path, monkeypatch):
         assert error < GRASP_MM, f"{error:.3f} mm at 4 s; simulator: {watch.status}"
         launcher.request_stop()
     assert not launcher.failed, launcher.log_text[-3000:]
+
+
+def test_pick_and_place_puts_the_part_on_the_place_spot_in_the_simulator_s_truth(tmp_path, monkeypatch):
+    """The task (icaro_task) with IBVS: servo, close after the dwell, lift, carry, lower, open, retreat; the
+    part's true top centre ends within report_icaro.PLACE_TOLERANCE of task.place (PBVS: `vs demo icaro`)."""
+    from vs_runtime.interfaces import PointStamped, String
+    from vs_runtime.ros import qos_profile_latched
+    from vs_tools.report_icaro import PLACE_TOLERANCE, TOPICS, icaro_report
+
+    for key, value in private_env().items():
+        monkeypatch.setenv(key, value)
+    phases: list[str] = []
+    part: list[np.ndarray] = []
+    bag = tmp_path / "bag"
+    with graph_run("icaro_sim", bag, tmp_path / "launch.log", {"controller": "ibvs", "task": "true"},
+                   max_duration=300, topics=TOPICS) as (launcher, node):
+        latched_bool_publisher(node, f"{NS}/e_stop")
+        node.create_subscription(String, f"{NS}/task/phase", lambda m: phases.append(m.data), qos_profile_latched)
+        node.create_subscription(PointStamped, f"{NS}/ground_truth/part",
+                                 lambda m: part.append(np.array([m.point.x, m.point.y, m.point.z])), 10)
+        wait_sim_time(node, 30.0, timeout=240, until=lambda: phases and phases[-1] in ("done", "failed"))
+        done_at = node.sim_time
+        wait_sim_time(node, done_at + 0.3, timeout=60)
+        launcher.request_stop()
+    assert not launcher.failed, launcher.log_text[-3000:]
+    order = [p for i, p in enumerate(phases) if "held" not in p and (i == 0 or p != phases[i - 1])]
+    assert order == ["servo", "close", "lift", "carry", "lower", "open", "retreat", "done"], phases
+    error = part[-1] - np.asarray(SCENARIO.params["task.place"])
+    assert np.linalg.norm(error) < PLACE_TOLERANCE, f"part {1000 * error} mm off the place spot"
+    page, rows, ok = icaro_report(bag, tmp_path / "report")  # the recording tells the same story
+    assert ok, rows
+    check_report(page)

@@ -70,3 +70,44 @@ def test_the_camera_sees_the_circles_where_the_loop_projects_them(world):
     assert len(found) == 4, f"{len(found)} blobs"
     nearest = np.linalg.norm(found[:, None] - expected[None], axis=2).min(axis=0)
     assert nearest.max() < 1.0, nearest
+
+
+def test_the_gripper_carries_the_part_only_when_it_closes_at_it_and_sets_it_down_where_it_lets_go(world):
+    from vs_control.icaro_torque_loop import TorqueLoop
+    from vs_sim.icaro_cell import IcaroCell
+
+    loop = TorqueLoop.from_params({**SCENARIO.params, "vision.delay": 0.0}, "pbvs")
+    cell = IcaroCell(world, SCENARIO, BASE, loop)
+    robot, start = SCENARIO.robot, cell.part_position()
+    cell.body.reset(SCENARIO.goal_q() + robot.J @ [0.0, 0.0, -0.01])  # 10 mm above the grasp: out of reach
+    assert not cell.set_gripper(True), "picked a part 10 mm away"
+    cell.set_gripper(False)
+    cell.body.reset(SCENARIO.goal_q())
+    assert cell.set_gripper(True)
+
+    def move(goal, steps):
+        loop.set_move(goal)
+        for k in range(steps):
+            cell.step(k * 1e-3)
+            world.step()
+
+    grasp = robot.position(SCENARIO.goal_q())
+    move(grasp + [0.05, 0.03, -0.05], 2500)
+    carried = cell.part_position() - start
+    assert np.allclose(carried, [0.05, 0.03, -0.05], atol=5e-4), carried  # the part's weight sags it a little
+    move(grasp + [0.05, 0.03, -0.002], 1500)
+    cell.set_gripper(False)
+    for _ in range(300):
+        world.step()
+    placed = cell.part_position() - start
+    assert np.allclose(placed, [0.05, 0.03, 0.0], atol=5e-4), placed  # on the table, where it was let go
+    # the camera's truth follows the part
+    assert np.allclose(cell.target.points_world.mean(axis=0), cell.target.top_world)
+    # picked again and let go high above the table: it falls
+    cell.body.reset(robot.joints(grasp + [0.05, 0.03, 0.0]))
+    assert cell.set_gripper(True)
+    move(grasp + [0.05, 0.03, -0.05], 1500)
+    cell.set_gripper(False)
+    for _ in range(300):
+        world.step()
+    assert cell.part_position()[2] > start[2] + 0.1, "a part let go in the air stayed there"

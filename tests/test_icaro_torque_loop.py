@@ -99,3 +99,89 @@ def test_ibvs_goal_in_the_config_is_what_the_camera_reads_at_the_grasp_in_the_vi
     assert np.allclose(tl.step(0.0, SCENARIO.goal_q(), np.zeros(3)).torque, ROBOT.gravity(), atol=1.0)
     with pytest.raises(ValueError, match="ibvs takes 8"):
         tl.vision(0.1, taught[:3])
+
+
+def _run(world, body, tl, t0: float, steps: int, on_step=None) -> float:
+    """The loop closed through the pybullet platform for ``steps`` 1 ms steps from ``t0``; the top speed (m/s)."""
+    top = 0.0
+    for k in range(steps):
+        t = t0 + k * 1e-3
+        command = tl.step(t, *body.joint_state())
+        body.brake(command.brakes)
+        body.apply(command.torque)
+        world.step()
+        top = max(top, float(np.linalg.norm(ROBOT.J.T @ body.joint_state()[1])))
+        if on_step:
+            on_step(t, command)
+    return top
+
+
+def test_move_mode_reaches_its_goal_at_a_bounded_speed_without_vision_and_refuses_goals_out_of_stroke():
+    world = SimWorld(1e-3, "tiny")
+    try:
+        body = IcaroBody(world, ROBOT, BASE, SCENARIO.goal_q())
+        tl = loop(delay=0.0)
+        start = ROBOT.position(SCENARIO.goal_q())
+        goal = start + [0.06, -0.04, -0.08]  # 0.108 m: 1.08 s at move.speed
+        tl.set_move(goal)
+        assert tl.mode == "move" and tl.hold_reason(0.0) == ""  # no vision sample has come, and none is needed
+        top = _run(world, body, tl, 0.0, 2500)
+        p = ROBOT.position(body.joint_state()[0])
+        assert np.linalg.norm(p - goal) < 1e-4, (p - goal) * 1000
+        # the reference runs at move.speed; the PD follows it within a few per cent
+        assert 0.09 < top < 1.1 * float(SCENARIO.params["move.speed"]), top
+        with pytest.raises(ValueError, match="out of stroke"):
+            tl.set_move(start + [0.0, 0.0, 1.0])
+        with pytest.raises(ValueError, match="3 finite"):
+            tl.set_move([0.0, np.nan, 0.5])
+        assert tl.mode == "move" and np.allclose(tl.move.goal, goal)  # the mode and goal kept
+        tl.set_move(None)  # servoing again: the vision rules are back
+        assert tl.step(2.5, *body.joint_state()).reason == NO_SAMPLE
+    finally:
+        world.close()
+
+
+def test_a_move_stops_on_the_e_stop_and_goes_on_from_where_it_stands_after_the_release():
+    world = SimWorld(1e-3, "tiny")
+    try:
+        body = IcaroBody(world, ROBOT, BASE, SCENARIO.goal_q())
+        tl = loop(delay=0.0)
+        goal = ROBOT.position(SCENARIO.goal_q()) + [0.0, 0.0, -0.1]
+        tl.set_move(goal)
+        _run(world, body, tl, 0.0, 400)  # under way at full speed
+        tl.set_e_stop(True)
+        held: list = []
+        _run(world, body, tl, 0.4, 300, lambda t, c: held.append(c))
+        assert all(c.reason == E_STOP and c.brakes and not np.any(c.torque) for c in held)
+        q_held = body.joint_state()[0]
+        _run(world, body, tl, 0.7, 200)
+        assert np.abs(body.joint_state()[0] - q_held).max() < 1e-6, "the platform moved under the e-stop"
+        tl.set_e_stop(False)
+        # the reference starts where the platform stands: no jump towards where it would have been
+        top = _run(world, body, tl, 0.9, 2000)
+        assert top < 1.1 * float(SCENARIO.params["move.speed"]), top
+        assert np.linalg.norm(ROBOT.position(body.joint_state()[0]) - goal) < 1e-4
+    finally:
+        world.close()
+
+
+def test_a_move_braked_by_what_the_loop_does_not_see_goes_on_without_a_jump():
+    """icaro_controller does not hear the e-stop (icaro_driver brakes the robot): its reference must not run
+    away while the platform stands."""
+    world = SimWorld(1e-3, "tiny")
+    try:
+        body = IcaroBody(world, ROBOT, BASE, SCENARIO.goal_q())
+        tl = loop(delay=0.0)
+        goal = ROBOT.position(SCENARIO.goal_q()) + [0.0, 0.0, -0.1]
+        tl.set_move(goal)
+        top = 0.0
+        for k in range(3000):
+            command = tl.step(k * 1e-3, *body.joint_state())
+            body.brake(300 <= k < 1300)  # the driver's brakes for 1 s, whatever the loop says
+            body.apply(np.zeros(3) if body.braked else command.torque)
+            world.step()
+            top = max(top, float(np.linalg.norm(ROBOT.J.T @ body.joint_state()[1])))
+        assert top < 1.1 * float(SCENARIO.params["move.speed"]), top
+        assert np.linalg.norm(ROBOT.position(body.joint_state()[0]) - goal) < 1e-4
+    finally:
+        world.close()

@@ -145,7 +145,7 @@ def schema_problems(doc) -> list[str]:
 
 
 def test_the_four_scenarios_have_launch_files():
-    assert [f.name for f in FILES] == ["blobs_sim.launch.yaml", "icaro_sim.launch.yaml", "marco_sim.launch.yaml",
+    assert [f.name for f in FILES] == ["blobs_sim.launch.yaml", "icaro_calibrate_sim.launch.yaml", "icaro_sim.launch.yaml", "marco_sim.launch.yaml",
                                        "nxc100_sim.launch.yaml", "stereo_ibvs_sim.launch.yaml"]
 
 

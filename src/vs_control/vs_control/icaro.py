@@ -30,6 +30,43 @@ GRAVITY_E = np.array([0.0, 0.0, 9.81])  # z_e points down
 # The three actuated prismatic joints, carriage i on slideway i (row i of J), in the order of q and tau:
 # the names of joint_states and effort_cmd.
 JOINT_NAMES = ("carriage_1", "carriage_2", "carriage_3")
+# m a carriage may read beyond its stroke (an encoder's offset at the end stop), as icaro_driver allows; further
+# off, the reading is a fault
+STROKE_MARGIN = 0.01
+# times a carriage's top speed (full force and the gravity load against the viscous friction) beyond which a
+# reported rate is a sensor fault: fed to the damping it would ask for full force
+SPEED_SANITY = 2.0
+
+
+def read_joint_state(robot: "IcaroRobot", names, position, velocity, effort=None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(q, q_dot, applied effort or None) in JOINT_NAMES order from a JointState's arrays.
+
+    Raises ValueError saying why they tell nothing of where the robot is: a carriage missing or named twice,
+    arrays of other lengths than the names (``effort`` checked only if given), a value not finite, a carriage
+    outside its stroke by more than STROKE_MARGIN, a rate beyond SPEED_SANITY times its top speed, an applied
+    effort beyond ``robot.force_max``."""
+    names = list(names)
+    if len(set(names)) != len(names) or not set(JOINT_NAMES) <= set(names):
+        raise ValueError(f"names {names}, need each of {list(JOINT_NAMES)} once")
+    fields = [position, velocity] + ([] if effort is None else [effort])
+    if any(len(f) != len(names) for f in fields):
+        raise ValueError(f"{[len(f) for f in fields]} values (position, velocity{', effort' if effort is not None else ''})"
+                         f" for {len(names)} names")
+    index = [names.index(n) for n in JOINT_NAMES]
+    values = np.array(fields, float)[:, index]
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"not finite: {values.tolist()}")
+    q = values[0]
+    if np.any(q < robot.q_min - STROKE_MARGIN) or np.any(q > robot.q_max + STROKE_MARGIN):
+        raise ValueError(f"carriages at {q.tolist()} m, outside their strokes")
+    top = SPEED_SANITY * (robot.force_max + np.abs(robot.gravity())) / robot.friction
+    if np.any(np.abs(values[1]) > top):
+        raise ValueError(f"carriage rates {values[1].tolist()} m/s, beyond {top.round(1).tolist()}")
+    applied = values[2] if effort is not None else None
+    if applied is not None and np.any(np.abs(applied) > robot.force_max * (1 + 1e-6)):  # float32 rounding
+        raise ValueError(f"efforts applied {applied.tolist()} N, beyond what the drives give (robot.force_max)")
+    return q, values[1], applied
 
 
 def nearest_rotation(M: ArrayLike) -> np.ndarray:
@@ -60,6 +97,8 @@ class IcaroRobot:
         platform_mass, carriage_masses: kg (see the module docstring).
         friction: viscous friction per carriage, N s/m.
         force_max: actuator force limit per carriage, N.
+        gravity_load: the carriage forces that hold the robot still (N) as identified on the robot
+            (vs_control.icaro_calibration); None: from the lumped model's masses.
     """
 
     J: np.ndarray
@@ -69,6 +108,7 @@ class IcaroRobot:
     carriage_masses: np.ndarray
     friction: np.ndarray
     force_max: np.ndarray
+    gravity_load: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "J", check_rotation(self.J, "J"))
@@ -81,14 +121,28 @@ class IcaroRobot:
             raise ValueError(f"strokes need q_min < q_max, got {self.q_min.tolist()} and {self.q_max.tolist()}")
         if self.platform_mass <= 0 or np.any(self.carriage_masses < 0) or np.any(self.force_max <= 0):
             raise ValueError("masses must be positive (carriages may be 0) and force limits positive")
+        if self.gravity_load is not None:
+            load = np.asarray(self.gravity_load, dtype=float)
+            if load.shape != (3,) or not np.all(np.isfinite(load)) or np.any(np.abs(load) > self.force_max):
+                raise ValueError(f"gravity_load must be 3 finite forces within force_max {self.force_max.tolist()} N, "
+                                 f"got {np.round(load, 3).tolist()}")
+            object.__setattr__(self, "gravity_load", load)
 
     @classmethod
     def from_params(cls, p: dict, prefix: str = "robot.") -> "IcaroRobot":
-        """From flat parameters (config/icaro.yaml): robot.J (9 values, row-major), robot.q_min, ..."""
+        """From flat parameters (config/icaro.yaml): robot.J (9 values, row-major), robot.q_min, ...
+
+        robot.gravity_load (optional), 3 forces from a calibration file, overrides the model's; absent,
+        empty or all NaN means from the model (NaN, because rclpy cannot declare an empty list as a
+        double array that a file's values could then override).
+        """
+        load = p.get(prefix + "gravity_load")
+        if load is not None and (len(load) == 0 or np.all(np.isnan(np.asarray(load, float)))):
+            load = None
         try:
             return cls(np.asarray(p[prefix + "J"], float).reshape(3, 3), p[prefix + "q_min"], p[prefix + "q_max"],
                        float(p[prefix + "platform_mass"]), p[prefix + "carriage_masses"], p[prefix + "friction"],
-                       p[prefix + "force_max"])
+                       p[prefix + "force_max"], load)
         except KeyError as exc:
             raise ValueError(f"I.Ca.Ro. parameter missing: {exc.args[0]}") from None
 
@@ -97,7 +151,14 @@ class IcaroRobot:
         return np.diag(self.platform_mass + self.carriage_masses)
 
     def gravity(self, q: ArrayLike | None = None) -> np.ndarray:
-        """g(q), the carriage forces that hold the robot still (constant for this lumped model)."""
+        """g(q), the carriage forces that hold the robot still (constant for this lumped model): the
+        identified load if one was given, else the model's."""
+        if self.gravity_load is not None:
+            return self.gravity_load.copy()
+        return self.model_gravity()
+
+    def model_gravity(self) -> np.ndarray:
+        """The lumped model's gravity load, -(m_p + m_i) a_i . g_e, whatever was identified."""
         return -(self.platform_mass + self.carriage_masses) * (self.J @ GRAVITY_E)
 
     def position(self, q: ArrayLike) -> np.ndarray:
@@ -114,9 +175,11 @@ class IcaroRobot:
         return q
 
     def acceleration(self, q: ArrayLike, q_dot: ArrayLike, tau: ArrayLike) -> np.ndarray:
-        """Forward dynamics q_ddot = M^-1 (tau - g - f q_dot), with tau saturated at the force limits."""
+        """Forward dynamics q_ddot = M^-1 (tau - g - f q_dot), with tau saturated at the force limits; g is the
+        model's (the physics of its masses), not an identified load, which is what a controller believes."""
         tau = np.clip(np.asarray(tau, dtype=float), -self.force_max, self.force_max)
-        return (tau - self.gravity(q) - self.friction * np.asarray(q_dot, dtype=float)) / np.diag(self.mass_matrix)
+        g = self.model_gravity()
+        return (tau - g - self.friction * np.asarray(q_dot, dtype=float)) / np.diag(self.mass_matrix)
 
 
 def rotation_from_axis_moves(moves_e: ArrayLike, target_shift_c: ArrayLike) -> tuple[np.ndarray, np.ndarray]:

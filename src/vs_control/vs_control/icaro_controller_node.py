@@ -2,9 +2,11 @@
 measured against the loop inside the simulator (bench/bench_icaro_torque_loop.py).
 
 In:  ``joint_states`` (icaro_driver's), ``target/point`` (PBVS: t_B from p4p_pose) or ``features`` (IBVS,
-     and the lost pattern for both).
+     and the lost pattern for both), the latched ``move/goal`` (the task's choice of mode,
+     vs_control.icaro_torque_loop.move_goal).
 Out: ``effort_cmd`` (sensor_msgs/JointState effort, N) every ``control.rate`` tick of the node's clock,
-     stamped with the vision sample the forces answer; ``/diagnostics`` every second.
+     stamped with the vision sample the forces answer (while moving: with the tick's time);
+     ``/diagnostics`` every second.
 
 The e-stop is icaro_driver's, which stands between this node and the robot: it zeroes the forces and
 brakes whatever comes on effort_cmd.
@@ -20,11 +22,12 @@ import numpy as np
 from vs_common.config_files import config_dir
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.params_util import declare_params
-from vs_common.stamps import stamp_ns
-from vs_control.icaro import JOINT_NAMES
-from vs_control.icaro_torque_loop import TorqueLoop
+from vs_common.stamps import age_problem, stamp_ns
+from vs_control.features import check_image_points
+from vs_control.icaro import JOINT_NAMES, read_joint_state
+from vs_control.icaro_torque_loop import TorqueLoop, move_goal
 from vs_runtime.interfaces import DiagnosticArray, JointState, PointStamped, PolygonStamped
-from vs_runtime.ros import Node, Time, run_node
+from vs_runtime.ros import Node, Time, qos_profile_latched, run_node
 from vs_runtime.rosargs import load_params_file
 
 # the robot, camera and control parameters of config/icaro.yaml, and the IBVS goal taught in simulation
@@ -39,8 +42,10 @@ class IcaroController(Node):
         super().__init__("icaro_controller")
         p = declare_params(self, PARAMETERS)
         self.loop = TorqueLoop.from_params(p)
-        self.state: tuple[np.ndarray, np.ndarray] | None = None
-        self.counts = {"ticks": 0, "commands": 0, "vision": 0, "vision_refused": 0, "joint_states_refused": 0}
+        self.circle_diameter = float(p["target.circle_diameter"])
+        self.state: tuple[float, np.ndarray, np.ndarray] | None = None  # stamp s, q, q_dot
+        self.counts = {"ticks": 0, "commands": 0, "vision": 0, "vision_refused": 0, "joint_states_refused": 0,
+                       "move_goals_refused": 0}
         self.pub = self.create_publisher(JointState, "effort_cmd", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(JointState, "joint_states", self.on_joint_states, 10)
@@ -48,22 +53,31 @@ class IcaroController(Node):
         if self.loop.law == "pbvs":
             self.create_subscription(PointStamped, "target/point",
                                      lambda m: self.take(m.header.stamp, [m.point.x, m.point.y, m.point.z]), 10)
+        self.create_subscription(PointStamped, "move/goal", self.on_move_goal, qos_profile_latched)
         self.create_timer(1.0 / float(p["control.rate"]), self.tick)
         self.create_timer(1.0, self.report)
         self.get_logger().info(f"torque loop: {self.loop.law} at {p['control.rate']:g} Hz, vision delay "
                                f"{self.loop.delay} s, max age {self.loop.max_age} s")
 
     def on_joint_states(self, msg: JointState) -> None:
-        by_name = {n: i for i, n in enumerate(msg.name)}
         try:
-            index = [by_name[n] for n in JOINT_NAMES]
-            q = np.array([msg.position[i] for i in index], float)
-            qd = np.array([msg.velocity[i] for i in index], float)
-        except (KeyError, IndexError):
+            stamp = stamp_ns(msg.header.stamp) * 1e-9
+            q, qd, _ = read_joint_state(self.loop.robot, msg.name, msg.position, msg.velocity)
+        except (ValueError, TypeError) as exc:
             self.counts["joint_states_refused"] += 1
             self.state = None  # where the robot is cannot be told: hold
+            self.get_logger().error(f"joint state refused: {exc}", throttle_duration_sec=1.0)
             return
-        self.state = (q, qd) if np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) else None
+        self.state = (stamp, q, qd)
+
+    def on_move_goal(self, msg: PointStamped) -> None:
+        try:
+            self.loop.set_move(move_goal(msg.header.frame_id, [msg.point.x, msg.point.y, msg.point.z]))
+        except ValueError as exc:
+            self.counts["move_goals_refused"] += 1
+            self.get_logger().error(f"move/goal refused, mode kept ({self.loop.mode}): {exc}")
+            return
+        self.get_logger().info(f"torque loop: {self.loop.mode}")
 
     def on_features(self, msg: PolygonStamped) -> None:
         points = [(pt.x, pt.y) for pt in msg.polygon.points]
@@ -73,8 +87,21 @@ class IcaroController(Node):
             self.take(msg.header.stamp, points)
 
     def take(self, stamp, value) -> None:
-        t = stamp_ns(stamp) * 1e-9
         try:
+            ns = stamp_ns(stamp)
+            # the loop takes its samples in their order, each once the clock reaches it: one stamped ahead
+            # would hold back every later one until then (a year, for a wrong or hostile stamp)
+            if ns - self.get_clock().now().nanoseconds > self.loop.max_age * 1e9:
+                raise ValueError(age_problem(self.get_clock().now().nanoseconds - ns, int(self.loop.max_age * 1e9),
+                                             "the sample is"))
+            t = ns * 1e-9
+        except (ValueError, TypeError) as exc:  # no time to file it under, not even as a loss
+            self.counts["vision_refused"] += 1
+            self.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
+            return
+        try:
+            if value is not None:
+                self.check_sample(np.asarray(value, dtype=float))
             self.loop.vision(t, value)
             self.counts["vision"] += 1
         except ValueError as exc:
@@ -82,11 +109,36 @@ class IcaroController(Node):
             self.loop.vision(t, None)
             self.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
 
+    def check_sample(self, value: np.ndarray) -> None:
+        """ValueError unless ``value`` can be what the camera saw: the four centroids (ibvs), apart and in the
+        image; t_B (pbvs) in front of the lens, in the image and near enough for the pattern's circles to span
+        a pixel (the vision unit finds none smaller). A finite sample beyond that would drive full force."""
+        camera = self.loop.camera
+        if not np.all(np.isfinite(value)):
+            return  # the loop's own refusal
+        if self.loop.law == "ibvs":
+            if value.shape == (4, 2):
+                check_image_points(value, camera.width, camera.height)
+            return
+        if value.shape == (3,):
+            check_image_points(camera.project(value), camera.width, camera.height, "image (t_B projected)")
+            if self.circle_diameter * camera.fx / value[2] < 1.0:
+                raise ValueError(f"t_B {value.tolist()} m: the target's circles would span less than a pixel")
+
+    def state_problem(self, now: float) -> str:
+        """Why the joint state cannot drive the loop now ("" if it can): none, or stamped further than
+        vision.max_age from now, either way (one from the future would drive the loop until then)."""
+        if self.state is None:
+            return "no joint states"
+        return age_problem(int(round((now - self.state[0]) * 1e9)), int(self.loop.max_age * 1e9),
+                           "the joint state is") or ""
+
     def tick(self) -> None:
         self.counts["ticks"] += 1
-        if self.state is None:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if self.state_problem(now):
             return
-        command = self.loop.step(self.get_clock().now().nanoseconds * 1e-9, *self.state)
+        command = self.loop.step(now, *self.state[1:])
         if command.reason:
             return
         msg = JointState(name=list(JOINT_NAMES), position=[], velocity=[], effort=[float(v) for v in command.torque])
@@ -96,9 +148,9 @@ class IcaroController(Node):
 
     def report(self) -> None:
         now = self.get_clock().now()
-        reason = "no joint states" if self.state is None else self.loop.hold_reason(now.nanoseconds * 1e-9)
+        reason = self.state_problem(now.nanoseconds * 1e-9) or self.loop.hold_reason(now.nanoseconds * 1e-9)
         self.diag_pub.publish(diagnostic_array(now.to_msg(), f"{self.get_name()}: torque loop", WARN if reason else OK,
-                                               reason or "servoing", dict(self.counts, law=self.loop.law)))
+                                               reason or "servoing", dict(self.counts, law=self.loop.law, mode=self.loop.mode)))
 
 
 def main(args: list[str] | None = None) -> int:

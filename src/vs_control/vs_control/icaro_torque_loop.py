@@ -8,8 +8,14 @@ must hold. No middleware here: the host, the simulator or the driver's board lin
 plant is, as gz_ros2_control runs its controllers inside the simulator (1 kHz does not cross Python
 processes in lockstep, see the README).
 
-It holds, zero force and the brakes on, and says why (``TorqueCommand.reason``), while no sample has
-come, while the pattern is lost, while the last sample is older than ``max_age``, and under the e-stop.
+Two modes, chosen by the task (vs_control.icaro_task) while it runs: visual servoing, the default, and a
+move (``set_move``): a Cartesian PD with gravity compensation to a platform goal, whose reference runs
+towards the goal on a straight line at a bounded speed, so that a lift or a transfer is smooth whatever
+its length. A move is not visual: the vision samples keep coming but do not drive it.
+
+It holds, zero force and the brakes on, and says why (``TorqueCommand.reason``): under the e-stop in
+either mode; while servoing also while no sample has come, while the pattern is lost, and while the last
+sample is older than ``max_age``. A move held by the e-stop starts again from where the platform stands.
 A sample stamped ``t`` is taken at ``t + delay``: the simulator models with it the vision unit's
 processing and serial link, which on hardware are real (delay 0 there).
 """
@@ -23,10 +29,27 @@ from numpy.typing import ArrayLike
 from scipy.signal import firwin
 
 from vs_common.camera_model import PinholeCamera
-from vs_control.icaro import IcaroRobot, ImagePD, PositionPD, check_rotation
+from vs_control.icaro import IcaroRobot, ImagePD, PositionPD, _positive_gains, check_rotation
 
 LAWS = ("pbvs", "ibvs")
 NO_SAMPLE, LOST, E_STOP = "no vision sample yet", "pattern lost", "e-stop"
+SERVO, MOVE = "servo", "move"
+# move/goal (geometry_msgs/PointStamped), how the task chooses the mode: a platform position in the fixed
+# frame with F_e's axes (origin O_q), or a NaN point for visual servoing
+MOVE_FRAME = "base_link"
+
+
+def move_goal(frame_id: str, point: ArrayLike) -> np.ndarray | None:
+    """The goal a move/goal message asks for: a position, or None (servo); ValueError for another frame or a
+    point partly NaN or infinite."""
+    point = np.asarray(point, dtype=float)
+    if frame_id != MOVE_FRAME:
+        raise ValueError(f"a move goal is in {MOVE_FRAME}, got frame {frame_id!r}")
+    if np.all(np.isnan(point)):
+        return None
+    if not np.all(np.isfinite(point)):
+        raise ValueError(f"a move goal is finite (or all NaN: servo), got {point.tolist()}")
+    return point
 
 
 class FirFilter:
@@ -68,6 +91,60 @@ def make_law(p: dict, robot: IcaroRobot, law: str, s_d: ArrayLike | None = None,
     raise ValueError(f"the law must be one of {LAWS}, got {law!r}")
 
 
+class CartesianMove:
+    """PD with gravity compensation to a platform position (F_e axes, m), tau = g + J (K_P (p_r - p) -
+    K_D (v - v_r)), where the reference p_r runs from the start to the goal at ``speed`` (m/s).
+
+    Args:
+        robot: the model (strokes, gravity load).
+        kp, kd: positive gains per F_e axis, N/m and N s/m.
+        speed: the reference's speed, m/s: the motion's speed bound once the platform follows it.
+
+    The reference waits while it is more than ``MAX_LEAD`` ahead of the platform: a platform held by
+    something the loop does not see (icaro_driver's brakes under its e-stop or watchdog, an obstacle)
+    then starts again from 2 mm behind its reference, not from a jump to where the
+    reference would have run.
+    """
+
+    MAX_LEAD = 0.002  # m; following at move.speed, the platform lags its reference by about 1.3 mm
+
+    def __init__(self, robot: IcaroRobot, kp: ArrayLike, kd: ArrayLike, speed: float) -> None:
+        self.robot = robot
+        self.kp, self.kd = _positive_gains(kp, 3, "move.kp"), _positive_gains(kd, 3, "move.kd")
+        if not (np.isfinite(speed) and speed > 0):
+            raise ValueError(f"move.speed must be a positive speed (m/s), got {speed}")
+        self.speed = float(speed)
+        self.goal: np.ndarray | None = None
+        self._reference: np.ndarray | None = None
+        self._t: float | None = None
+
+    def set_goal(self, goal: ArrayLike) -> None:
+        """Move to ``goal`` (platform position, F_e axes, m); ValueError if a carriage would leave its
+        stroke there or the goal is not finite. The reference starts where the platform is at the next step."""
+        goal = np.asarray(goal, dtype=float)
+        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+            raise ValueError(f"a move goal is 3 finite coordinates (m), got {np.round(goal, 4).tolist()}")
+        self.robot.joints(goal)
+        self.goal, self._reference = goal, None
+
+    def restart(self) -> None:
+        """The next step starts the reference afresh from the platform's position (after a hold)."""
+        self._reference = None
+
+    def torque(self, t: float, q: ArrayLike, q_dot: ArrayLike) -> np.ndarray:
+        p, v = self.robot.position(q), self.robot.J.T @ np.asarray(q_dot, dtype=float)
+        if self._reference is None:
+            self._reference, self._t = p, t
+        dt, self._t = max(t - self._t, 0.0), t
+        remaining = self.goal - self._reference
+        distance = float(np.linalg.norm(remaining))
+        step = 0.0 if np.linalg.norm(self._reference - p) > self.MAX_LEAD else min(self.speed * dt, distance)
+        v_r = remaining / distance * self.speed if distance > step > 0 else np.zeros(3)
+        if distance > 0:
+            self._reference = self._reference + remaining / distance * step
+        return self.robot.gravity() + self.robot.J @ (self.kp * (self._reference - p) - self.kd * (v - v_r))
+
+
 @dataclass(frozen=True)
 class TorqueCommand:
     torque: np.ndarray  # N per carriage, saturated
@@ -87,10 +164,12 @@ class TorqueLoop:
         camera: the intrinsics that make IBVS's pixels normalised coordinates.
         max_age: s; a sample older than this (by its stamp) no longer drives the robot.
         delay: s from a sample's stamp to the step that takes it.
+        move: the move mode's PD (None: servoing only; ``set_move`` then refuses).
     """
 
     def __init__(self, robot: IcaroRobot, law: str, controller: PositionPD | ImagePD, fir: FirFilter,
-                 camera: PinholeCamera, max_age: float, delay: float = 0.0) -> None:
+                 camera: PinholeCamera, max_age: float, delay: float = 0.0,
+                 move: CartesianMove | None = None) -> None:
         if law not in LAWS:
             raise ValueError(f"the law must be one of {LAWS}, got {law!r}")
         if not (max_age > 0 and np.isfinite(max_age)) or not (delay >= 0 and np.isfinite(delay)):
@@ -103,6 +182,8 @@ class TorqueLoop:
         self._stamp: float | None = None
         self._lost = False
         self.e_stopped, self._e_stop_why = False, E_STOP
+        self.move, self.mode = move, SERVO
+        self._t: float | None = None  # the last step's time
 
     @classmethod
     def from_params(cls, p: dict, law: str | None = None) -> "TorqueLoop":
@@ -116,7 +197,8 @@ class TorqueLoop:
             s_d, z_d = camera.normalize(pixels), np.asarray(p["control.ibvs.z_d"], float)
         return cls(robot, law, make_law(p, robot, law, s_d, z_d),
                    FirFilter(int(p["control.fir.taps"]), float(p["control.fir.cutoff"]), float(p["camera.rate"])),
-                   camera, float(p["vision.max_age"]), float(p["vision.delay"]))
+                   camera, float(p["vision.max_age"]), float(p["vision.delay"]),
+                   CartesianMove(robot, p["move.kp"], p["move.kd"], float(p["move.speed"])))
 
     def vision(self, stamp: float, value: ArrayLike | None) -> None:
         """A sample stamped ``stamp`` (s): t_B (pbvs) or 4 centroids in pixels (ibvs); None: the pattern is
@@ -131,26 +213,48 @@ class TorqueLoop:
 
     @property
     def stamp(self) -> float | None:
-        """The stamp (s) of the sample the torques answer, None before the first."""
-        return self._stamp
+        """The stamp (s) of what the torques answer: the vision sample while servoing (None before the
+        first), the last step's time while moving."""
+        return self._t if self.mode == MOVE else self._stamp
 
     def set_e_stop(self, on: bool, why: str = E_STOP) -> None:
         """Hold (``on``) for ``why``: the e-stop, or its state not known yet."""
         self.e_stopped, self._e_stop_why = bool(on), why
 
+    def set_move(self, goal: ArrayLike | None) -> None:
+        """Move the platform to ``goal`` (F_e axes, m), or servo visually again (None). Raises ValueError
+        (and keeps the mode) for a goal out of the strokes or not finite, or without a move PD."""
+        if goal is None:
+            self.mode = SERVO
+            return
+        if self.move is None:
+            raise ValueError("this torque loop has no move mode (no move PD)")
+        self.move.set_goal(goal)
+        self.mode = MOVE
+
     def step(self, t: float, q: ArrayLike, q_dot: ArrayLike) -> TorqueCommand:
         self._take(t)
+        self._t = t
         reason = self.hold_reason(t)
         if reason:
+            if self.mode == MOVE:
+                self.move.restart()
             return TorqueCommand(np.zeros(3), True, reason)
-        value = self._measurement if self.law == "pbvs" else self._measurement.reshape(-1, 2)
-        tau = self.controller.torque(value, q_dot)
+        if self.mode == MOVE:
+            tau = self.move.torque(t, q, q_dot)
+        else:
+            value = self._measurement if self.law == "pbvs" else self._measurement.reshape(-1, 2)
+            tau = self.controller.torque(value, q_dot)
+        if not np.all(np.isfinite(tau)):  # clip would make inf full force and pass NaN on
+            return TorqueCommand(np.zeros(3), True, f"the {self.mode} law gave forces {np.asarray(tau).tolist()} N")
         out = np.clip(tau, -self.robot.force_max, self.robot.force_max)
         return TorqueCommand(out, False, "", bool(np.any(out != tau)))
 
     def hold_reason(self, t: float) -> str:
         if self.e_stopped:
             return self._e_stop_why
+        if self.mode == MOVE:
+            return ""  # not visual: the vision rules do not hold a move
         if self._lost:
             return LOST
         if self._measurement is None:

@@ -13,7 +13,7 @@ topic; ``call`` around every backend action; ``hold`` when the robot below has f
 
 A driver that has just started does not know the e-stop yet: a latched ``true`` published before
 it started reaches it only once discovery has matched its reader with that writer, while commands
-may already be streaming in. :class:`EStopStart` says when it knows; a guard given one
+may already be streaming in. :class:`vs_common.e_stop.EStopStart` says when it knows; a guard given one
 (``await_e_stop``) holds the robot as under the e-stop until then (vs_drivers.guarded_driver wires
 it to the e_stop readers).
 """
@@ -24,79 +24,10 @@ import time
 from typing import Callable, Sequence
 
 from vs_common.diagnostics import ERROR, OK, WARN
+from vs_common.e_stop import EStopStart
 from vs_common.stamps import age_problem, stamp_ns as _stamp_ns
 
 LOG_PERIOD = 2.0  # s between two log lines of one kind of failure: a 50 Hz stream of them says nothing more
-
-
-class EStopStart:
-    """Whether a driver that has just started knows the e-stop state (``known``), and why not yet.
-
-    DDS never says that no e-stop publisher exists, only which ones discovery has found so far
-    (finding one participant took from 2 ms to 1.6 s on a loaded host), nor that a writer it found
-    has no latched value for it (a value took up to 0.37 s after its writer matched). So:
-
-    * the first e_stop sample makes the state known, whatever it says;
-    * while a latched (transient-local) e_stop writer is matched and no sample has come, the
-      robot is held, however long: that writer's value is on its way, or it has never published
-      and its state is unknown (a latched e-stop publisher must publish its state). ``waiting``
-      says so, for the log;
-    * with no latched writer matched, the e-stop is taken as released once ``wait_s`` has passed
-      since the start and since the first command arrived: the commands' arrival shows discovery
-      has reached their sender (an e-stop publisher in the same process is matched by then) and is
-      under way with the other participants; ``wait_s`` is what those get. A robot cannot move
-      before its first command, so this costs ``wait_s`` of latency once. A volatile e_stop
-      publisher holds nothing back: it has no value for a reader that joins, its next sample counts
-      when it comes.
-
-    With ``required``, only a sample will do: a robot that must not run without a live e-stop
-    source waits for one however long. (Two e-stop publishers that disagree are taken in the order
-    their samples arrive, as ever.)
-
-    ``clock`` gives nanoseconds of a steady clock: discovery runs in wall time whatever the ROS clock
-    does (a simulated one may not even run yet at start).
-    """
-
-    def __init__(self, wait_s: float, required: bool, clock: Callable[[], int] = time.monotonic_ns) -> None:
-        if not (math.isfinite(wait_s) and wait_s >= 0):
-            raise ValueError(f"e_stop.wait must be a finite number of seconds >= 0, got {wait_s}")
-        self.wait_s = wait_s
-        self.required = bool(required)
-        self._clock = clock
-        self._start_ns = clock()
-        self._wait_ns = int(wait_s * 1e9)
-        self._first_command_ns: int | None = None
-        self.known = False
-        self.reason = ""  # "heard", or why the e-stop was taken as released
-        self.waiting = ""  # why it is still held once the wait is over, "" otherwise
-
-    def heard(self) -> None:
-        """An e_stop sample arrived: the state is what it says."""
-        if not self.known:
-            self.known, self.reason, self.waiting = True, "heard", ""
-
-    def commanded(self) -> None:
-        """A command arrived (valid or not): its sender has been discovered."""
-        if self._first_command_ns is None:
-            self._first_command_ns = self._clock()
-
-    def poll(self, latched_publishers: int) -> bool:
-        """True once the state is known; ``latched_publishers``: latched e_stop writers matched now."""
-        if self.known:
-            return True
-        now = self._clock()
-        if now - self._start_ns < self._wait_ns:
-            return False
-        if self.required:
-            self.waiting = "e_stop.required: holding until an e_stop sample comes"
-        elif latched_publishers:
-            self.waiting = (f"{latched_publishers} latched e_stop publisher(s) matched, none has sent its value: "
-                            "holding until one does")
-        elif self._first_command_ns is not None and now - self._first_command_ns >= self._wait_ns:
-            self.known, self.waiting = True, ""
-            self.reason = (f"no latched e_stop publisher found {(now - self._first_command_ns) / 1e9:.2f} s after "
-                           f"the first command, {(now - self._start_ns) / 1e9:.2f} s after the start")
-        return self.known
 
 
 class SilenceWatch:

@@ -34,6 +34,10 @@ CVS_BLOBS = dict(blur_kernel=3, threshold=128, polarity="bright", min_area=100.0
 KINDS = ("ok", "no_particle", "wrong_count", "merged", "at_border", "camera_fault")
 # camera_info distortion models the unit undistorts, with their number of coefficients (ROS's image_geometry)
 DISTORTION_MODELS = {"plumb_bob": 5, "rational_polynomial": 8}
+# px an undistorted centroid may miss its pixel when distorted back: cv2.undistortPoints' iterations invert a
+# real lens's coefficients to a few thousandths of a pixel, even in the corners (k1 -0.4, 320x240 at f 400:
+# 0.005 px); coefficients no lens has (k1 = 1e6) do not converge, and their "undistorted" centroids are garbage
+ROUND_TRIP_PX = 0.05
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,15 @@ def undistort(points: np.ndarray, camera: PinholeCamera, distortion: np.ndarray)
     return cv2.undistortPoints(points.reshape(-1, 1, 2), camera.K, distortion, P=camera.K).reshape(-1, 2)
 
 
+def distort(points: np.ndarray, camera: PinholeCamera, distortion: np.ndarray) -> np.ndarray:
+    """Pixels (N,2) of the pin-hole ``camera`` to those of the lens with ``distortion``: undistort's inverse."""
+    if len(points) == 0 or len(distortion) == 0:
+        return points
+    rays = np.column_stack([(points - [camera.cx, camera.cy]) / [camera.fx, camera.fy], np.ones(len(points))])
+    pixels, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), camera.K, distortion)
+    return pixels.reshape(-1, 2)
+
+
 class VisionUnit:
     """The CVS's processing, frame by frame, with the blob tracker's memory of the order.
 
@@ -100,6 +113,11 @@ class VisionUnit:
         if not np.all(np.isfinite(points)) or not np.all((points >= 0) & (points <= [width, height])):
             # sane coefficients move a circle's centre a few pixels, never off the sensor
             return self.fault(f"camera_info's distortion puts centroids at {np.round(points, 1).tolist()}")
+        if len(points) and len(distortion):
+            miss = float(np.abs(distort(points, camera, distortion) - detection.points).max())
+            if not miss <= ROUND_TRIP_PX:
+                return self.fault(f"camera_info's distortion cannot be undone at the centroids: distorted back, "
+                                  f"they miss by {miss:.3g} px")
         if len(points) != N_CIRCLES:
             return self._lost(_refusal(detection, len(points), self.blobs))
         self.lost_run = 0

@@ -21,28 +21,19 @@ two parameters for that, on every node that calls it:
 * ``e_stop.wait`` (s, default 0.5): with no e_stop sample and no latched e_stop publisher
   matched, how long discovery gets to find one, after the start and after the first command,
   before the e-stop is taken as released. A latched publisher that is matched holds the robot
-  until its value comes, however long (the rule: vs_drivers.command_guard.EStopStart). Raise it
+  until its value comes, however long (the rule: vs_common.e_stop.EStopStart). Raise it
   where discovery is slow (several hosts, Wi-Fi).
 * ``e_stop.required`` (bool, default false): true holds the robot until an e_stop sample is heard,
   however long: for a robot that must not run without a live e-stop source.
 """
 from __future__ import annotations
 
-from vs_runtime.interfaces import Bool, Clock as ClockMsg
-from vs_runtime.ros import Clock, ClockType, Duration, DurabilityPolicy, QoSProfile, ReliabilityPolicy, Time, qos_profile_latched
-from vs_drivers.command_guard import EStopStart, SilenceWatch, stop_on_exit
+from vs_runtime.interfaces import Clock as ClockMsg
+from vs_runtime.ros import Clock, ClockType, Duration, QoSProfile, ReliabilityPolicy, Time
+# E_STOP_DEFAULTS: what every driver declares through subscribe_e_stop, part of this module's API
+from vs_common.e_stop import E_STOP_DEFAULTS, EStopWatch, subscribe_e_stop as subscribe_any_e_stop  # noqa: F401
+from vs_drivers.command_guard import SilenceWatch, stop_on_exit
 
-# Three readers, because each alone misses one kind of e-stop. Only a transient-local reader gets a
-# latched value published before the driver started. A reliable, volatile one gets `ros2 topic pub`
-# (reliable, volatile) even when the writer matches it before it has matched the writer: the writer
-# repairs the sample. A best-effort, volatile one matches every writer, a best-effort panel included;
-# alone it would lose a single reliable sample sent in that discovery gap.
-E_STOP_QOS = (qos_profile_latched,
-              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE),
-              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE))
-
-
-E_STOP_DEFAULTS = {"e_stop.wait": 0.5, "e_stop.required": False}
 # s of wall time without a report from the robot before it is held: as long as the Pioneer hardware
 # backend gives the base's SIPs (vs_drivers.pioneer_hardware.SIP_SILENCE_S)
 BACKEND_TIMEOUT_S = 1.0
@@ -56,62 +47,10 @@ def hear_clock(node, watch: SilenceWatch) -> None:
                              QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
 
 
-class EStopWatch:
-    """The e_stop readers of one node and what it knows of the e-stop since it started (``start``)."""
-
-    def __init__(self, node, callback) -> None:
-        for name, default in E_STOP_DEFAULTS.items():
-            if not node.has_parameter(name):
-                node.declare_parameter(name, default)
-        wait, required = (node.get_parameter(name).value for name in E_STOP_DEFAULTS)
-        self.start = EStopStart(float(wait), bool(required))
-        self._log = node.get_logger()
-        self._callback = callback
-        # The last value each reader heard. A sample reaches every reader its writer matches, in no set order
-        # between readers: a release that one reader delivers late must not undo a stop that another has
-        # delivered since. So the e-stop is on while any reader's last value is on.
-        self._last: list[bool | None] = [None] * len(E_STOP_QOS)
-        self._readers = [node.create_subscription(Bool, "e_stop", lambda msg, i=i: self._on_sample(i, msg), qos)
-                         for i, qos in enumerate(E_STOP_QOS)]
-
-    def log_hold(self) -> None:
-        """Say, once at start, that the node holds still until it knows the e-stop, and for how long."""
-        self._log.info("waiting to hear e_stop: holding still until a sample comes (e_stop.required)"
-                       if self.start.required else
-                       f"waiting to hear e_stop: holding still until a sample comes, or {self.start.wait_s} s pass "
-                       "after the first command with no latched e_stop publisher found")
-
-    def _on_sample(self, reader: int, msg) -> None:
-        self._last[reader] = bool(msg.data)
-        self.start.heard()
-        self._callback(Bool(data=any(value for value in self._last if value is not None)))
-
-    def latched_publishers(self) -> int:
-        """Latched e_stop writers matched with the transient-local reader: the ones with a value to deliver."""
-        return self._readers[0].get_publisher_count()
-
-    def known(self) -> bool:
-        """Whether the e-stop state is known yet (for a node without a CommandGuard); logs as the guard does."""
-        if self.start.known:
-            return True
-        said = self.start.waiting
-        if self.start.poll(self.latched_publishers()):
-            self._log.warning(f"e_stop taken as released: {self.start.reason}")
-        elif self.start.waiting != said:
-            self._log.warning(f"e_stop not known yet: {self.start.waiting}")
-        return self.start.known
-
-
 def subscribe_e_stop(node, callback) -> EStopWatch:
-    """``e_stop`` (std_msgs/Bool) from any publisher a user is likely to use, latched ones included.
-
-    A sample arrives on every reader it matches: ``callback`` must take a repeated value as it takes one.
-    It gets the e-stop as the readers know it together: on while any reader's last sample says on.
-    On a :class:`GuardedDriver`, the guard then holds the robot until the e-stop state is known (see
-    the module docstring); another node asks the returned watch (``known()``, after ``start.commanded()``
-    on each command) before it moves, and says so (``log_hold()``).
-    """
-    watch = EStopWatch(node, callback)
+    """:func:`vs_common.e_stop.subscribe_e_stop`; on a :class:`GuardedDriver` the guard then holds the robot
+    until the e-stop state is known (see the module docstring)."""
+    watch = subscribe_any_e_stop(node, callback)
     if isinstance(node, GuardedDriver):
         node.e_stop_watch = watch
         node.guard.await_e_stop(watch.start)

@@ -15,11 +15,13 @@ and ``ros2 topic pub`` drives it just the same.
 
 Safety is the driver's (vs_drivers.command_guard, vs_drivers.guarded_driver), as for the other drivers.
 A command that is stale (``max_command_age``, either way), not finite, more than MAX_OVERSPEED times
-``joints.effort_max``, names joints other than exactly ``joints.names`` or lacks an effort per name, or
-comes while the robot does not report, is refused: the answer is zero torque with the brakes engaged,
-stamped with the command's stamp (a lockstep simulator waits for an answer to every frame). Efforts
-over ``joints.effort_max`` are saturated per carriage, as the drives themselves saturate (scaling the
-vector down instead would take the gravity hold off the carriages within their limits). No fresh
+``joints.effort_max``, names joints other than exactly ``joints.names`` or lacks an effort per name,
+comes while the robot does not report, or while it reports a carriage outside its stroke
+(``joints.position_min`` .. ``joints.position_max``, give or take STROKE_MARGIN: an encoder fault), is
+refused: the answer is zero torque with the brakes engaged, stamped with the command's stamp (a
+lockstep simulator waits for an answer to every frame). Efforts over ``joints.effort_max`` are
+saturated per carriage, as the drives themselves saturate (scaling the vector down instead would take
+the gravity hold off the carriages within their limits). No fresh
 command within ``watchdog_timeout``, a silent robot (``backend_timeout`` of wall time) or the e-stop:
 zero torque and the brakes, until a fresh command. The gripper does not move while the e-stop holds
 (nor before the e-stop state is known), and keeps its state under it: a gripper holding a part must
@@ -51,6 +53,9 @@ BACKENDS = ("sim", "hardware")
 # frames at 1 kHz (the simulator's is the other drivers', as it repeats /clock only every 0.1 s while it
 # waits in lockstep)
 BOARD_TIMEOUT_S = 0.1
+# m a carriage may read beyond its stroke's end (at the end stop, an encoder's offset); further off, the reading
+# is a fault and where the robot is cannot be told
+STROKE_MARGIN = 0.01
 
 
 def backend_defaults(kind: str) -> dict:
@@ -63,6 +68,8 @@ def backend_defaults(kind: str) -> dict:
         "base_frame": "base_link",  # the robot's, in the headers of its joint states
         "joints.names": list(JOINT_NAMES),
         "joints.effort_max": [600.0, 600.0, 600.0],  # N per carriage (robot.force_max of config/icaro.yaml)
+        "joints.position_min": [0.0, 0.0, 0.0],  # m, the carriages' strokes (robot.q_min, q_max of config/icaro.yaml)
+        "joints.position_max": [0.6, 0.6, 0.6],
         # hardware backend
         "board.host": "192.168.10.2",  # the board's address: set it
         "board.port": 9870,
@@ -155,10 +162,14 @@ class SimBackend:
             self._state = None
             return
         pos, vel, eff = dict(zip(names, msg.position)), dict(zip(names, msg.velocity)), dict(zip(names, msg.effort))
-        if all(n in pos for n in self._names):
-            self._state = IcaroState([pos[n] for n in self._names], [vel.get(n, 0.0) for n in self._names],
-                                     [eff.get(n, 0.0) for n in self._names], self._valve)
-            self.link.heard()
+        if not all(n in pos for n in self._names):
+            # not our carriages: the last state would go on passing for the robot's while /clock keeps the
+            # simulator alive
+            self._state = None
+            return
+        self._state = IcaroState([pos[n] for n in self._names], [vel.get(n, 0.0) for n in self._names],
+                                 [eff.get(n, 0.0) for n in self._names], self._valve)
+        self.link.heard()
 
 
 class HardwareBackend:
@@ -212,6 +223,12 @@ class IcaroDriver(GuardedDriver, Node):
         if len(self.effort_max) != len(self.names) or not all(math.isfinite(v) and v > 0 for v in self.effort_max):
             raise ValueError(f"joints.effort_max must be {len(self.names)} positive numbers (N), one per joint "
                              f"of {self.names}, got {self.p['joints.effort_max']}")
+        self.strokes = [(float(lo) - STROKE_MARGIN, float(hi) + STROKE_MARGIN)
+                        for lo, hi in zip(self.p["joints.position_min"], self.p["joints.position_max"])]
+        if len(self.strokes) != len(self.names) or not all(math.isfinite(lo) and lo < hi for lo, hi in self.strokes):
+            raise ValueError(f"joints.position_min and joints.position_max must be {len(self.names)} finite strokes "
+                             f"(m), min below max, got {self.p['joints.position_min']} and "
+                             f"{self.p['joints.position_max']}")
         self.guard = CommandGuard(self.p["watchdog_timeout"], self.p["max_command_age"], self.get_logger(), self.held,
                                   extra_counts=("gripper_refused",))
         self.backend = (SimBackend(self, self.names, self.p["backend_timeout"], self.p["base_frame"]) if kind == "sim"
@@ -247,9 +264,15 @@ class IcaroDriver(GuardedDriver, Node):
         if len(efforts) != len(names):
             self.guard.refuse(f"effort_cmd has {len(efforts)} efforts for the {len(names)} joints {names}")
             return None
-        if self.backend.state() is None:
+        state = self.backend.state()
+        if state is None:
             self.guard.refuse("effort_cmd while the robot does not report: "
                               f"{self.backend.silence() or 'its last state was malformed'}")
+            return None
+        outside = [n for n, q, (lo, hi) in zip(self.names, state.position, self.strokes) if not lo <= q <= hi]
+        if outside:
+            # an encoder fault (1e308 m): a torque is only safe where the robot is known
+            self.guard.refuse(f"the robot reports {outside} outside their strokes: {list(state.position)} m")
             return None
         try:
             sent_ns = stamp_ns(msg.header.stamp)

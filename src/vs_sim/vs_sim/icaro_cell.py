@@ -6,6 +6,10 @@ vs_control.icaro_torque_loop.TorqueLoop run right here on the step's joint state
 process, as gz_ros2_control runs its controllers); or ``driver``, the last sim/joint_effort and
 sim/brakes that icaro_driver sent. The cell counts the distinct force commands it applied, the
 torque-loop rate that bench/bench_icaro_torque_loop.py compares between the two.
+
+The gripper (sim/gripper) picks the part when it closes with the part's top centre within
+``gripper.reach`` of its grasp point (``gripper.grasp_point_e`` on the platform); otherwise it closes on
+nothing. Opening lets the part go (vs_sim.icaro_scene.CylinderTarget: set down on the table or falling).
 """
 from __future__ import annotations
 
@@ -29,8 +33,15 @@ class IcaroCell:
         self.world, self.scenario, self.loop = world, scenario, loop
         self.base_position = np.asarray(base_position, float)
         self.body = IcaroBody(world, scenario.robot, self.base_position, scenario.q0)
+        p = scenario.params
         self.target = CylinderTarget(world, self.base_position + scenario.target_points @ R_WORLD_E.T,
-                                     float(scenario.params["target.circle_diameter"]))
+                                     float(p["target.circle_diameter"]), mass=float(p["target.mass"]))
+        self.grasp_point_e = np.asarray(p["gripper.grasp_point_e"], float)
+        self.reach = float(p["gripper.reach"])
+        if self.grasp_point_e.shape != (3,) or not np.all(np.isfinite(self.grasp_point_e)) or not self.reach > 0:
+            raise ValueError(f"gripper.grasp_point_e needs 3 finite values and gripper.reach > 0, got "
+                             f"{self.grasp_point_e.tolist()} and {self.reach}")
+        self.gripper_closed = False
         self.eye = EyeInHandCamera(scenario.camera, scenario.R_e_c_true, scenario.camera_position_e)
         self.render_camera = rendering_camera(scenario.camera, world.renderer)
         self.body.brake(True)  # braked until a controller drives it
@@ -48,6 +59,27 @@ class IcaroCell:
             self.effort, self._fresh = effort, True
         if brakes is not None:
             self.body.brake(brakes)
+
+    def set_gripper(self, closed: bool) -> bool:
+        """Close (pick the part if it is within reach) or open (let it go); returns whether a part is held."""
+        closed = bool(closed)
+        if closed and not self.gripper_closed:
+            gap = np.linalg.norm(self.part_position() - self.grasp_point())
+            if gap <= self.reach:
+                self.target.grasp(self.body.body, IcaroBody.PLATFORM_LINK)
+        elif not closed and self.gripper_closed:
+            self.target.release()
+        self.gripper_closed = closed
+        return self.target.held_by is not None
+
+    def grasp_point(self) -> np.ndarray:
+        """Where the fingers close, in the fixed frame (F_e axes, m)."""
+        q, _ = self.body.joint_state()
+        return self.scenario.robot.position(q) + self.grasp_point_e
+
+    def part_position(self) -> np.ndarray:
+        """The part's top centre in the fixed frame (F_e axes, m): the simulator's truth of where it is."""
+        return R_WORLD_E.T @ (self.target.top_world - self.base_position)
 
     def step(self, t: float) -> None:
         """Forces for the physics step from simulated time ``t`` (s), from the loop here or the driver's

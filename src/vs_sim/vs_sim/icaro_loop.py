@@ -5,6 +5,9 @@ The plant integrates vs_control.icaro's model (semi-implicit Euler at the contro
 sees the four circle centres of the target through the *true* camera mounting, while the controller
 uses the calibrated R_e^c. When the target is not fully in view the controller holds the platform
 (gravity compensation and joint damping only), as a robot that has lost its reference must.
+
+``equilibrium`` is the model's prediction of where a law comes to rest (its static forces against the
+gravity load), which bench/bench_icaro_experiments.py sets against these runs and the pybullet plant.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import root
 from scipy.spatial.transform import Rotation
 
 from vs_common.camera_model import PinholeCamera
@@ -78,6 +82,14 @@ class IcaroScenario:
         centre = self.target_points.mean(axis=0)
         return self.robot.joints(centre - self.R_e_c_true.T @ t_d - self.camera_position_e)
 
+    def t_d_through(self, R_e_c: np.ndarray) -> np.ndarray:
+        """PBVS's t_d when the grasp is given on the platform (where the gripper's fingers hold the target,
+        F_e) and turned into F_c through ``R_e_c``: right for the true mounting; through a wrong one PBVS
+        servoes to where the true camera sees the target at this t_d, (I - R_true^T R_e_c) ^e t off the
+        grasp (section 5). IBVS's s_d, read by the camera at the goal, needs no R_e^c."""
+        grasp_e = self.R_e_c_true.T @ np.asarray(self.params["control.t_d"], float)  # target from the camera, F_e
+        return np.asarray(R_e_c, float) @ grasp_e
+
     def desired_features(self) -> tuple[np.ndarray, np.ndarray]:
         """s_d (4,2, normalised) and Z_d, read with the robot at its goal, as the seed teaches them."""
         P = self.points_in_camera(self.goal_q())
@@ -113,7 +125,7 @@ def simulate(scenario: IcaroScenario, law: str | None = None, duration: float = 
         t = k * dt
         if t >= next_frame - 1e-12:
             next_frame += frame_dt
-            pending.append((t + latency, _frame(scenario, q, cam, rng, float(p["camera.noise_px"]))))
+            pending.append((t + latency, camera_frame(scenario, q, rng, float(p["camera.noise_px"]))))
         while pending and pending[0][0] <= t + 1e-12:
             pixels = pending.popleft()[1]
             if pixels is None:
@@ -136,8 +148,10 @@ def simulate(scenario: IcaroScenario, law: str | None = None, duration: float = 
     return run
 
 
-def _frame(scenario: IcaroScenario, q: np.ndarray, cam: PinholeCamera, rng, noise_px: float) -> np.ndarray | None:
+def camera_frame(scenario: IcaroScenario, q: np.ndarray, rng: np.random.Generator | None,
+                 noise_px: float) -> np.ndarray | None:
     """The four centroids (pixels) the vision unit reports, or None when a circle is not in view."""
+    cam = scenario.camera
     P = scenario.points_in_camera(q)
     if np.any(P[:, 2] <= 0):
         return None
@@ -151,3 +165,40 @@ def _features(law: str, pixels: np.ndarray, cam: PinholeCamera, scenario: IcaroS
     if law == "pbvs":
         return square_centre(target_pose(pixels, cam, scenario.object_points), scenario.side)
     return cam.normalize(pixels).ravel()
+
+
+def grasp_errors(scenario: IcaroScenario, run: IcaroRun) -> np.ndarray:
+    """(N,3): the platform's position minus the grasp's at each step, F_e axes, m."""
+    robot = scenario.robot
+    return np.array([robot.position(q) for q in run.q]) - robot.position(scenario.goal_q())
+
+
+def settling_time(run: IcaroRun, errors: np.ndarray, tol: float = 0.001) -> float | None:
+    """The time from which the platform stays within ``tol`` (m) of the grasp, None if it ends outside."""
+    outside = np.flatnonzero(np.linalg.norm(errors, axis=1) > tol)
+    if outside.size and outside[-1] == len(errors) - 1:
+        return None
+    return run.t[outside[-1] + 1] if outside.size else 0.0
+
+
+def equilibrium(scenario: IcaroScenario, law: str, **overrides) -> np.ndarray:
+    """Where ``law`` holds the platform at rest, as its offset from the grasp (F_e, m): the position whose
+    noise-free vision makes the law's force balance the gravity load (the PD alone, without
+    compensation; with compensation and a wrong R_e^c, the goal it servoes to). Solved on the law
+    itself, so IBVS's image-plane stiffness, which changes with depth, is in it."""
+    p = {**scenario.params, **overrides}
+    robot = scenario.robot
+    s_d, z_d = scenario.desired_features() if law == "ibvs" else (None, None)
+    ctrl = make_law(p, robot, law, s_d, z_d)
+    goal = robot.position(scenario.goal_q())
+
+    def residual(offset: np.ndarray) -> np.ndarray:
+        q = robot.J @ (goal + offset)  # no stroke check: the solver may look outside the strokes on its way
+        P = scenario.points_in_camera(q)
+        vision = P.mean(axis=0) if law == "pbvs" else P[:, :2] / P[:, 2:]
+        return ctrl.torque(vision, np.zeros(3)) - robot.gravity(q)
+
+    solution = root(residual, np.zeros(3))
+    if np.abs(residual(solution.x)).max() > 1e-6:  # N: a fraction of a micrometre at these stiffnesses
+        raise RuntimeError(f"{law}: no static equilibrium found ({solution.message})")
+    return solution.x

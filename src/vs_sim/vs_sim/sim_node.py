@@ -20,7 +20,12 @@ needs them). The forces come from the torque loop (vs_sim.icaro_cell): with ``to
 runs here every step on ``features`` (IBVS) or ``target/point`` (PBVS) and hears ``e_stop``, and a
 PBVS frame is answered once p4p_pose has answered it (or cvs has lost the pattern, to which p4p_pose
 says nothing); with driver it takes ``sim/joint_effort`` and the latched ``sim/brakes`` and
-``sim/gripper`` of icaro_driver. Its /diagnostics say why the loop holds, how many force commands it
+``sim/gripper`` of icaro_driver. With the loop here, the task (vs_control.icaro_task_node) chooses its
+mode on the latched ``move/goal`` (PointStamped in ``base_link``, the fixed frame with F_e's axes: a move
+to that platform position; a NaN point: visual servoing) and closes the gripper on ``sim/gripper``,
+which is refused under the e-stop as icaro_driver refuses it. The part the gripper carries is a body of
+the scene; its true top centre goes out every frame on ``ground_truth/part`` (PointStamped, in
+``base_link`` too). Its /diagnostics say why the loop holds, how many force commands it
 applied per simulated and per wall second, and the platform's distance from the grasp. With the loop
 here, /clock goes out once a frame (no node then needs a finer clock), and in lockstep the physics
 runs on after a frame for as long as the loop would not yet use its answer (camera.latency), beside
@@ -71,7 +76,7 @@ from vs_runtime.ros import Node, QoSProfile, Time, qos_profile_latched, run_node
 from vs_common.transforms import invert, quaternion, transform_points, transform_stamped_msg
 from vs_control.marco_kinematics import MarcoKinematics, MarcoParams
 from vs_control.icaro import JOINT_NAMES as ICARO_JOINTS
-from vs_control.icaro_torque_loop import TorqueLoop
+from vs_control.icaro_torque_loop import MOVE_FRAME, TorqueLoop, move_goal
 from vs_control.robot_description import RIG_FRAME, rig_camera_frame
 from vs_drivers.guarded_driver import subscribe_e_stop
 from vs_sim import nxc100_scene as nxc
@@ -287,16 +292,16 @@ class SimNode(Node):
         self.icaro = IcaroCell(self.world, scenario, p["robot.base_position"], loop)
         self.target = self.icaro.target
         self.commands = self.refused = 0
-        self.gripper_closed: bool | None = None
         self.e_stop_on = False
         self.joints_pub = self.create_publisher(JointState, "sim/joint_states", 10)
+        self.part_pub = self.create_publisher(PointStamped, "ground_truth/part", 10)
+        self.create_subscription(Bool, "sim/gripper", self._on_gripper, qos_profile_latched)
         self.torque_window = (time.monotonic(), 0.0, 0)  # wall, sim time, commands at the report period's start
         if loop is None:
             self.create_subscription(JointState, "sim/joint_effort", self._on_joint_effort, 10)
             self.create_subscription(Bool, "sim/brakes", self._on_brakes, qos_profile_latched)
-            self.create_subscription(Bool, "sim/gripper", lambda m: setattr(self, "gripper_closed", bool(m.data)),
-                                     qos_profile_latched)
         else:
+            self.create_subscription(PointStamped, "move/goal", self._on_move_goal, qos_profile_latched)
             self.scene_subs[FEATURES_ANSWER] = self.create_subscription(
                 PolygonStamped, "features", self._on_icaro_features, 10)
             if loop.law == "pbvs":
@@ -317,6 +322,30 @@ class SimNode(Node):
         """The loop here holds under the e-stop, and until its state is known, as a driver does."""
         known = self.e_stop_watch.known()
         self.icaro.loop.set_e_stop(self.e_stop_on or not known, "e-stop" if known else "e-stop state not known yet")
+
+    def _on_gripper(self, msg: Bool) -> None:
+        closed = bool(msg.data)
+        loop = self.icaro.loop
+        if loop is not None and loop.e_stopped and closed != self.icaro.gripper_closed:
+            # as icaro_driver: the gripper keeps its state under the e-stop (it must not drop a part)
+            self.refused += 1
+            self.get_logger().error(f"sim/gripper refused under the e-stop ({loop.hold_reason(0.0)})",
+                                    throttle_duration_sec=1.0)
+            return
+        held = self.icaro.set_gripper(closed)
+        self.get_logger().info(f"gripper {'closed' if closed else 'open'}"
+                               + (f", {'holding' if held else 'on nothing'}" if closed else ""))
+
+    def _on_move_goal(self, msg: PointStamped) -> None:
+        goal = [msg.point.x, msg.point.y, msg.point.z]
+        try:
+            self.icaro.loop.set_move(move_goal(msg.header.frame_id, goal))
+        except ValueError as exc:
+            self.refused += 1
+            self.get_logger().error(f"move/goal refused, mode kept ({self.icaro.loop.mode}): {exc}")
+            return
+        self.get_logger().info(f"torque loop: {self.icaro.loop.mode}"
+                               + (f" to {np.round(goal, 4).tolist()}" if self.icaro.loop.mode == "move" else ""))
 
     def _on_icaro_features(self, msg: PolygonStamped) -> None:
         loop, stamp = self.icaro.loop, msg.header.stamp
@@ -587,6 +616,8 @@ class SimNode(Node):
         self._await_answers(stamp)
         world, camera = self.p["world_frame"], self.p["camera.frame_id"]
         if self.icaro is not None:
+            self.part_pub.publish(PointStamped(header=Header(stamp=stamp, frame_id=MOVE_FRAME),
+                                               point=_point(self.icaro.part_position())))
             self.tf.send([transform_stamped_msg(T_world_cam, world, GROUND_TRUTH_PREFIX + camera, stamp),
                           transform_stamped_msg(self.icaro.body.platform_pose_world(), world,
                                                 GROUND_TRUTH_PREFIX + "platform", stamp)])
@@ -696,14 +727,18 @@ class SimNode(Node):
         sim, wall = t - sim0, now - wall0
         last = cell.last
         return {"torque_loop_host": "sim" if cell.loop is not None else "driver",
+                "law": cell.loop.law if cell.loop is not None else "",
                 # force commands applied per simulated and per wall second, over the last report period
                 "torque_loop_rate_sim": f"{(cell.commands - applied0) / sim:.1f}" if sim > 0 else "0.0",
                 "torque_loop_rate_wall": f"{(cell.commands - applied0) / wall:.1f}",
                 "torque_commands": cell.commands, "brakes": cell.body.braked,
-                "hold": (last.reason or "servoing") if cell.loop is not None else "",
+                "hold": (last.reason or ("servoing" if cell.loop.mode == "servo" else "moving"))
+                if cell.loop is not None else "",
                 "saturated": last.saturated, "efforts": " ".join(f"{v:.2f}" for v in cell.body.applied),
                 "grasp_error_mm": " ".join(f"{1000 * v:.3f}" for v in cell.grasp_error()),
-                "inputs": self.commands, "inputs_refused": self.refused, "gripper_closed": self.gripper_closed}
+                "inputs": self.commands, "inputs_refused": self.refused, "gripper_closed": cell.gripper_closed,
+                "part_held": cell.target.held_by is not None,
+                "part_position_mm": " ".join(f"{1000 * v:.2f}" for v in cell.part_position())}
 
     def destroy_node(self) -> None:
         if self.cell is not None:

@@ -6,7 +6,7 @@
     vs bag info DIR | play DIR [--rate R] | reindex DIR
     vs demo [NAME]   vs report BAG -o DIR   vs bench
     vs param list [NODE] | get NODE NAME | set NODE NAME VALUE | dump NODE   (rclpy nodes)
-    vs calibrate stereo|camera-to-base [...]
+    vs calibrate stereo|camera-to-base|icaro [...]
     vs view [-n NS] [--port P] [--host H] [TOPIC_REGEX ...]   (live view in Foxglove)
     vs top [--once] [--every S] [--bag DIR]                    (what each node costs)
 """
@@ -403,7 +403,8 @@ def cmd_report(ns) -> int:
     return report.main(ns.bag, ns.output)
 
 
-CALIBRATIONS = {"stereo": "vs_perception.calibrate_stereo", "camera-to-base": "vs_control.calibrate_camera_to_base"}
+CALIBRATIONS = {"stereo": "vs_perception.calibrate_stereo", "camera-to-base": "vs_control.calibrate_camera_to_base",
+                "icaro": "vs_tools.calibrate_icaro"}
 
 
 def cmd_calibrate(ns) -> int:
@@ -529,7 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bag)
 
     d = sub.add_parser("demo", help="run a simulated servoing demo, record it and print the result")
-    d.add_argument("name", nargs="?", default="marco", help="marco (default) or blobs")
+    d.add_argument("name", nargs="?", default="marco", help="marco (default), blobs, nxc100, stereo_ibvs or icaro")
     d.add_argument("-o", "--output", default="out")
     d.add_argument("--duration", type=float, default=None)
     d.set_defaults(func=cmd_demo)
@@ -539,7 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("-o", "--output", required=True)
     rp.set_defaults(func=cmd_report)
 
-    ca = sub.add_parser("calibrate", help="stereo cameras, or camera-to-base (NXC-100); --help after the kind")
+    ca = sub.add_parser("calibrate", help="stereo cameras, or camera-to-base (NXC-100), or icaro (R_e^c and gravity load); --help after the kind")
     ca.add_argument("what", choices=sorted(CALIBRATIONS))
     ca.add_argument("args", nargs=argparse.REMAINDER)
     ca.set_defaults(func=cmd_calibrate)

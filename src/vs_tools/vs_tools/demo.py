@@ -294,8 +294,47 @@ def demo_stereo_ibvs(output: Path, duration: float) -> int:
     return 0
 
 
+def demo_icaro(output: Path, duration: float) -> int:
+    """I.Ca.Ro. pick and place with PBVS, then IBVS: each until the task ends (at most ``duration`` s of
+    simulated time), recorded, reported, and judged on the simulator's truth of where the part ended."""
+    from vs_tools.report_icaro import TOPICS, icaro_report
+    from vs_runtime.interfaces import String
+    from vs_runtime.ros import qos_profile_latched
+
+    results = []
+    for law in ("pbvs", "ibvs"):
+        bag = output / f"icaro_{law}_{time.strftime('%Y%m%d_%H%M%S')}"
+        print(f"I.Ca.Ro. pick and place with {law.upper()}: until the task is done or failed (at most "
+              f"{duration:.0f} s of simulated time) ...", flush=True)
+        with graph_run("icaro_sim", bag, output / f"icaro_{law}.log",
+                       {"controller": law, "task": "true", "real_time_factor": "0.0"}, topics=TOPICS) as (launcher, node):
+            phase = [""]
+            node.create_subscription(String, "/icaro/task/phase", lambda m: phase.__setitem__(0, m.data),
+                                     qos_profile_latched)
+            try:
+                wait_sim_time(node, duration, timeout=20 * duration,
+                              until=lambda: phase[0] == "done" or phase[0].startswith("failed"))
+                wait_sim_time(node, node.sim_time + 0.5, timeout=60)  # the part's truth after the set-down
+            except TimeoutError as exc:
+                print(f"demo: {exc}", file=sys.stderr)
+        if launcher.failed:
+            print(launcher.log_text[-4000:], file=sys.stderr)
+            return 1
+        page, rows, ok = icaro_report(bag, output / f"icaro_report_{law}")
+        results.append((law, dict(rows), page, ok))
+    keys = ("last phase", "platform off the true grasp when the gripper closed",
+            "part off the place spot, norm (tolerance)", "real-time factor of the run", "result")
+    print("\n| law | " + " | ".join(keys) + " |\n| --- |" + " --- |" * len(keys))
+    for law, rows, _, _ in results:
+        print(f"| {law} | " + " | ".join(rows[k] for k in keys) + " |")
+    print("\nreports:\n" + "\n".join(f"  {page}" for _, _, page, _ in results))
+    ok = all(r[3] for r in results)
+    print("PASS: both laws placed the part within tolerance" if ok else "FAIL")
+    return 0 if ok else 1
+
+
 DEMOS = {"marco": (demo_marco, 40.0), "blobs": (demo_blobs, 8.0), "nxc100": (demo_nxc100, 60.0),
-         "stereo_ibvs": (demo_stereo_ibvs, 25.0)}
+         "stereo_ibvs": (demo_stereo_ibvs, 25.0), "icaro": (demo_icaro, 30.0)}
 
 
 def run(name: str, output: str, duration: float | None) -> int:
