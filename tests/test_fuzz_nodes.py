@@ -485,10 +485,12 @@ def test_marco_kinematics_ramps_from_rest_and_stops_at_once(fuzz):
         return f.good(feat_pub, msg, got, "features", resend=10.0)
 
     def ramp(points) -> list[np.ndarray]:
-        """Answers to the same features until they stop changing: the ramp to q*."""
-        answers = [answer(points)]
+        """Answers to the same features until they stop changing: the ramp to q*. The ramp is paced by the
+        node's clock, so the frames it takes depend on how fast they come (500 took 1 s here): the bound is
+        wall time, far beyond the second or two that the accelerations need."""
+        answers, end = [answer(points)], time.monotonic() + 30.0
         while len(answers) < 3 or not np.allclose(answers[-1], answers[-2], rtol=1e-9, atol=1e-12):
-            assert len(answers) < 500, f"no steady command after 500 frames: {answers[-3:]}"
+            assert time.monotonic() < end, f"no steady command after 30 s, {len(answers)} frames: {answers[-3:]}"
             answers.append(answer(points))
         return answers
 

@@ -50,11 +50,17 @@ def test_killing_the_detector_stops_the_graph_and_reports_it():
         assert started, watch.text()
         pid = int(re.search(r"pid (\d+)", started).group(1))
         assert watch.wait_for(lambda l: "[marco/sim]" in l and "scene blobs" in l, 30), watch.text()
-        # the nodes are announced on ros_discovery_info as rmw does, so ros2 node list would show them too
-        # a snapshot after --spin-time of discovery: on a loaded machine Fast DDS takes seconds to meet both
-        nodes = subprocess.run(vs_command("node", "list", "--spin-time", "5"), capture_output=True, text=True, env=env,
-                               timeout=60)
-        assert nodes.stdout.split() == ["/marco/blob_detector", "/marco/sim"], nodes.stdout + nodes.stderr
+        # the nodes are announced on ros_discovery_info as rmw does, so ros2 node list would show them too.
+        # Each call is a snapshot after --spin-time of discovery; a process that has started may not have made
+        # its node yet (imports take seconds on a loaded machine), so it is asked again, never more than needed
+        seen = []
+        for _ in range(6):
+            nodes = subprocess.run(vs_command("node", "list", "--spin-time", "5"), capture_output=True, text=True,
+                                   env=env, timeout=60)
+            seen.append(nodes.stdout + nodes.stderr)
+            if nodes.stdout.split() == ["/marco/blob_detector", "/marco/sim"]:
+                break
+        assert nodes.stdout.split() == ["/marco/blob_detector", "/marco/sim"], "\n---\n".join(seen)
         os.kill(pid, signal.SIGKILL)
         code = proc.wait(timeout=20)
     finally:

@@ -68,6 +68,25 @@ def test_gate_runs_free_after_a_time_out_and_is_back_at_the_first_frame_answered
     assert not gate.blocked(21.0)
 
 
+def test_until_the_first_frame_is_answered_the_gate_waits_the_startup_time_out():
+    gate = LockstepGate(TOPICS, timeout=2.0, startup_timeout=30.0)
+    gate.frame(1_000, now=0.0)
+    assert gate.blocked(29.9) and gate.limit() == 30.0  # the graph is still coming up
+    gate.answer(CMD, 1_000)
+    assert gate.blocked(29.9) and not gate.started  # one topic is not the graph
+    gate.answer(HEAD, 1_000)
+    assert gate.started and gate.limit() == 2.0
+    gate.frame(2_000, now=30.0)
+    assert gate.blocked(31.9) and not gate.blocked(32.0) and gate.state == FREE_RUNNING  # then the short one
+    # a graph that never came up runs free after the startup time-out, and its first full answer starts it
+    gate = LockstepGate(TOPICS, timeout=2.0, startup_timeout=30.0)
+    gate.frame(1_000, now=0.0)
+    assert not gate.blocked(30.0) and gate.state == FREE_RUNNING and gate.timeouts == 1
+    gate.frame(2_000, now=30.5)
+    gate.answer(CMD, 2_000)
+    assert gate.answer(HEAD, 2_000) and gate.started and gate.limit() == 2.0
+
+
 def test_gate_takes_a_slow_graphs_late_answer_to_the_frame_that_timed_out():
     gate = _timed_out_gate(1_000)
     gate.frame(2_000, now=12.1)
@@ -99,6 +118,8 @@ def test_free_running_paces_as_fast_as_lockstep_allows_at_real_time():
     (dict(topics=TOPICS, timeout=0.0), "lockstep.timeout"),
     (dict(topics=TOPICS, timeout=float("nan")), "lockstep.timeout"),
     (dict(topics=TOPICS, timeout=float("inf")), "lockstep.timeout"),
+    (dict(topics=TOPICS, timeout=1.0, startup_timeout=0.0), "lockstep.startup_timeout"),
+    (dict(topics=TOPICS, timeout=1.0, startup_timeout=float("nan")), "lockstep.startup_timeout"),
     (dict(topics=TOPICS, timeout=1.0, memory=0), "memory"),
 ])
 def test_gate_refuses_bad_settings(kwargs, match):

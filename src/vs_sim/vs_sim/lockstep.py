@@ -2,7 +2,11 @@
 
 In lockstep, simulated time stops after each camera frame until every lockstep topic has answered it
 with a message stamped exactly with the frame's time. A frame unanswered for ``timeout`` wall seconds
-switches to free running, at the real-time factor, until the graph answers a frame in full again.
+switches to free running, at the real-time factor, until the graph answers a frame in full again. Until
+the graph has answered its first frame, the wait is ``startup_timeout``: a graph coming up on a loaded
+machine (Python imports, DDS discovery along the chain) took more than 5 s, and time run free before
+then would be time the controller never saw (no robot moves before it answers, so the longer wait
+costs no safety).
 The simulator node (vs_sim.sim_node) feeds the gate its frames, the answers' stamps and the wall clock.
 """
 from __future__ import annotations
@@ -24,15 +28,20 @@ class LockstepGate:
     stamps in nanoseconds.
     """
 
-    def __init__(self, topics: list[str], timeout: float, memory: int = 100) -> None:
+    def __init__(self, topics: list[str], timeout: float, memory: int = 100,
+                 startup_timeout: float | None = None) -> None:
         if not topics:
             raise ValueError("a lockstep gate needs at least one topic")
-        if not (timeout > 0 and math.isfinite(timeout)):
-            raise ValueError(f"lockstep.timeout must be a finite number of seconds > 0, got {timeout}")
+        startup_timeout = timeout if startup_timeout is None else startup_timeout
+        for name, value in (("lockstep.timeout", timeout), ("lockstep.startup_timeout", startup_timeout)):
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number of seconds > 0, got {value}")
         if memory < 1:
             raise ValueError(f"memory must be at least one frame, got {memory}")
         self.topics = tuple(topics)
         self.timeout = float(timeout)
+        self.startup_timeout = float(startup_timeout)
+        self.started = False  # whether the graph has answered a frame in full yet
         self.memory = memory
         self.state = LOCKSTEP
         self.timeouts = 0
@@ -60,6 +69,7 @@ class LockstepGate:
         if self.state == LOCKSTEP:
             if self.awaiting.get(topic) == stamp_ns:
                 del self.awaiting[topic]
+                self.started = self.started or not self.awaiting
             return False
         waiting = self.unanswered.get(stamp_ns)
         if waiting is None:
@@ -68,15 +78,19 @@ class LockstepGate:
         if waiting:
             return False
         # answered in full: the graph is back, and the next frame is waited for again
-        self.state, self.unanswered = LOCKSTEP, {}
+        self.state, self.unanswered, self.started = LOCKSTEP, {}, True
         return True
+
+    def limit(self) -> float:
+        """The wall seconds a frame is waited for now: ``startup_timeout`` until the first frame answered."""
+        return self.timeout if self.started else self.startup_timeout
 
     def blocked(self, now: float) -> bool:
         """Whether simulated time must stand still at wall time ``now``; past the time-out, switches to
         free running (see :attr:`state`, :attr:`timeouts`) and returns False."""
         if self.state == FREE_RUNNING or not self.awaiting:
             return False
-        if now - self.awaiting_since < self.timeout:
+        if now - self.awaiting_since < self.limit():
             return True
         self.timeouts += 1
         self.silent = sorted(self.awaiting)

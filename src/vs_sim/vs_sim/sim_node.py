@@ -52,7 +52,8 @@ result does not depend on how fast the machine is. A frame unanswered for ``lock
 seconds ends lockstep: time then runs free at ``real_time_factor`` (1 if that is 0, "as fast as the
 graph answers"), as a real robot's would, so that a driver's watchdog on simulated time stops the
 robot as soon as it would on hardware, until every lockstep topic answers one frame again
-(:class:`vs_sim.lockstep.LockstepGate`; the state is on /diagnostics). While it waits, it publishes
+(:class:`vs_sim.lockstep.LockstepGate`; the state is on /diagnostics). The first frame is waited for
+``lockstep.startup_timeout`` instead: the graph is still coming up. While it waits, it publishes
 /clock again, unchanged, every ``HEARTBEAT_S`` of wall time: a simulator that waits is alive, and
 the drivers hold a robot whose simulator falls silent (vs_drivers.guarded_driver).
 """
@@ -100,7 +101,7 @@ COMMON = {
     "camera.width": 640, "camera.height": 480, "camera.fx": 579.41, "camera.fy": 579.41,
     "camera.cx": 319.5, "camera.cy": 239.5,
     "camera.frame_id": "camera_optical_frame", "camera.noise_std": 0.0,
-    "lockstep.topics": [""], "lockstep.timeout": 2.0,
+    "lockstep.topics": [""], "lockstep.timeout": 2.0, "lockstep.startup_timeout": 30.0,
 }
 # the MARCO 4-disc target, in the two scenes that look at it
 TARGET = {"camera.period": 0.04, "target.center": [1.0, 0.0, 0.5], "target.board_size": 0.4, "target.spacing": 0.2,
@@ -207,7 +208,8 @@ class SimNode(Node):
         self.lockstep = [entry for entry in p["lockstep.topics"] if entry]
         if self.lockstep:  # a frame is answered once the controller here has its inputs
             self.lockstep = list(dict.fromkeys(self.lockstep + self.scene_answers))
-        self.gate = LockstepGate(self.lockstep, p["lockstep.timeout"]) if self.lockstep else None
+        self.gate = LockstepGate(self.lockstep, p["lockstep.timeout"],
+                                 startup_timeout=p["lockstep.startup_timeout"]) if self.lockstep else None
         self.answer_subs: list = []
         for entry in self.lockstep:
             if entry in self.scene_subs:
@@ -496,7 +498,7 @@ class SimNode(Node):
                 return
             if gate.state != was:
                 self.get_logger().warning(
-                    f"lockstep: no answer on {gate.silent} for {gate.timeout} s: going on, free running at "
+                    f"lockstep: no answer on {gate.silent} for {gate.limit()} s: going on, free running at "
                     f"real-time factor {self._rate():g} until every lockstep topic answers a frame")
         dt = self.p["time_step"]
         rate = self._rate()
