@@ -65,8 +65,9 @@ def test_pbvs_reaches_the_grasp_and_a_lost_pattern_and_the_e_stop_hold_the_platf
     with _graph(tmp_path, monkeypatch, "pbvs") as (launcher, node):
         watch = Watch(node)
         e_stop = latched_bool_publisher(node, f"{NS}/e_stop")
-        spin_until(node, lambda: watch.q is not None, 60, "the platform's first joint state")
-        start = watch.error_mm()
+        # the start, from the scenario the simulator starts at (this node may hear its first joint state
+        # only once the platform is well on its way: discovery of a late subscriber takes seconds)
+        start = float(np.linalg.norm(SCENARIO.robot.position(SCENARIO.q0) - GOAL) * 1000)
         error = _settle(node, watch, 4.0)
         assert start > 100 and error < GRASP_MM, f"{start:.1f} mm at the start, {error:.3f} mm at 4 s"
         assert watch.status.get("hold") == "servoing", watch.status

@@ -40,12 +40,6 @@ def _union(*dicts: dict) -> dict:
     return {k: v for d in dicts for k, v in d.items()}
 
 
-def _sim_parameters(m) -> dict:
-    from vs_control.marco_kinematics import MarcoParams
-
-    return _union(m.COMMON, *m.SCENES.values(), MarcoParams.parameter_defaults())  # the marco scene's kinematics
-
-
 def _pioneer_parameters(m) -> dict:
     from vs_control.marco_kinematics import MarcoParams
     from vs_drivers.guarded_driver import E_STOP_DEFAULTS
@@ -60,7 +54,7 @@ def _arm_parameters(m) -> dict:
 
 
 # Node modules that do not list PARAMETERS yet: what they declare, from the dicts they declare from.
-NOT_YET_LISTED = {"vs_sim.sim_node": _sim_parameters, "vs_drivers.pioneer_driver_node": _pioneer_parameters,
+NOT_YET_LISTED = {"vs_drivers.pioneer_driver_node": _pioneer_parameters,
                   "vs_drivers.arm_driver_node": _arm_parameters}
 
 

@@ -68,23 +68,30 @@ def test_gate_runs_free_after_a_time_out_and_is_back_at_the_first_frame_answered
     assert not gate.blocked(21.0)
 
 
-def test_until_the_first_frame_is_answered_the_gate_waits_the_startup_time_out():
+def test_until_the_graph_has_answered_a_frame_an_unanswered_one_lets_the_next_go_in_lockstep():
     gate = LockstepGate(TOPICS, timeout=2.0, startup_timeout=30.0)
     gate.frame(1_000, now=0.0)
-    assert gate.blocked(29.9) and gate.limit() == 30.0  # the graph is still coming up
-    gate.answer(CMD, 1_000)
-    assert gate.blocked(29.9) and not gate.started  # one topic is not the graph
-    gate.answer(HEAD, 1_000)
-    assert gate.started and gate.limit() == 2.0
-    gate.frame(2_000, now=30.0)
-    assert gate.blocked(31.9) and not gate.blocked(32.0) and gate.state == FREE_RUNNING  # then the short one
-    # a graph that never came up runs free after the startup time-out, and its first full answer starts it
-    gate = LockstepGate(TOPICS, timeout=2.0, startup_timeout=30.0)
-    gate.frame(1_000, now=0.0)
-    assert not gate.blocked(30.0) and gate.state == FREE_RUNNING and gate.timeouts == 1
-    gate.frame(2_000, now=30.5)
+    assert gate.blocked(1.9)
+    # the graph still coming up, or this frame or its answer lost on a one-sided discovery: the next frame
+    assert not gate.blocked(2.0) and gate.state == LOCKSTEP and gate.startup_skips == 1 and gate.timeouts == 0
+    gate.frame(2_000, now=2.0)
     gate.answer(CMD, 2_000)
-    assert gate.answer(HEAD, 2_000) and gate.started and gate.limit() == 2.0
+    assert gate.blocked(3.9) and not gate.started  # one topic is not the graph
+    gate.answer(HEAD, 2_000)
+    assert gate.started and not gate.blocked(3.9)
+    gate.frame(3_000, now=4.0)
+    assert gate.blocked(5.9) and not gate.blocked(6.0) and gate.state == FREE_RUNNING  # then a time-out is one
+    # a graph that never comes up runs free once startup_timeout has passed since the first frame
+    gate = LockstepGate(TOPICS, timeout=2.0, startup_timeout=5.0)
+    for i in range(2):
+        gate.frame((i + 1) * 1_000, now=2.0 * i)
+        assert gate.blocked(2.0 * i + 1.9) and not gate.blocked(2.0 * i + 2.0) and gate.state == LOCKSTEP
+    gate.frame(3_000, now=4.0)
+    assert gate.blocked(5.9)
+    assert not gate.blocked(6.0) and gate.state == FREE_RUNNING and gate.startup_skips == 2 and gate.timeouts == 1
+    gate.frame(9_000, now=6.5)
+    gate.answer(CMD, 9_000)
+    assert gate.answer(HEAD, 9_000) and gate.started
 
 
 def test_gate_takes_a_slow_graphs_late_answer_to_the_frame_that_timed_out():

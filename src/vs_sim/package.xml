@@ -11,7 +11,6 @@
   <exec_depend>vs_common</exec_depend>
   <exec_depend>vs_control</exec_depend>
   <exec_depend>vs_perception</exec_depend>
-  <exec_depend>vs_drivers</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>

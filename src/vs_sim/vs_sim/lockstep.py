@@ -3,10 +3,12 @@
 In lockstep, simulated time stops after each camera frame until every lockstep topic has answered it
 with a message stamped exactly with the frame's time. A frame unanswered for ``timeout`` wall seconds
 switches to free running, at the real-time factor, until the graph answers a frame in full again. Until
-the graph has answered its first frame, the wait is ``startup_timeout``: a graph coming up on a loaded
-machine (Python imports, DDS discovery along the chain) took more than 5 s, and time run free before
-then would be time the controller never saw (no robot moves before it answers, so the longer wait
-costs no safety).
+the graph has answered its first frame, an unanswered frame only lets the next one go, still in
+lockstep, for up to ``startup_timeout``: a graph coming up on a loaded machine (Python imports, DDS
+discovery along the chain) took more than 5 s, and time run free meanwhile would be time the controller
+never saw; and a first frame or its answer may be lost while discovery is one-sided (a writer that has
+not matched its reader yet sends it nothing), so waiting on that one frame could last for ever. No robot
+moves before the graph answers, so the wait costs no safety.
 The simulator node (vs_sim.sim_node) feeds the gate its frames, the answers' stamps and the wall clock.
 """
 from __future__ import annotations
@@ -42,6 +44,8 @@ class LockstepGate:
         self.timeout = float(timeout)
         self.startup_timeout = float(startup_timeout)
         self.started = False  # whether the graph has answered a frame in full yet
+        self.first_frame_at: float | None = None  # wall time of the first frame
+        self.startup_skips = 0  # frames let go unanswered while the graph came up
         self.memory = memory
         self.state = LOCKSTEP
         self.timeouts = 0
@@ -56,6 +60,8 @@ class LockstepGate:
         if self.state == LOCKSTEP:
             self.awaiting = dict.fromkeys(self.topics, stamp_ns)
             self.awaiting_since = now
+            if self.first_frame_at is None:
+                self.first_frame_at = now
             return
         self.unanswered[stamp_ns] = set(self.topics)
         while len(self.unanswered) > self.memory:
@@ -81,17 +87,17 @@ class LockstepGate:
         self.state, self.unanswered, self.started = LOCKSTEP, {}, True
         return True
 
-    def limit(self) -> float:
-        """The wall seconds a frame is waited for now: ``startup_timeout`` until the first frame answered."""
-        return self.timeout if self.started else self.startup_timeout
-
     def blocked(self, now: float) -> bool:
         """Whether simulated time must stand still at wall time ``now``; past the time-out, switches to
         free running (see :attr:`state`, :attr:`timeouts`) and returns False."""
         if self.state == FREE_RUNNING or not self.awaiting:
             return False
-        if now - self.awaiting_since < self.limit():
+        if now - self.awaiting_since < self.timeout:
             return True
+        if not self.started and now - self.first_frame_at < self.startup_timeout:
+            self.startup_skips += 1  # the next frame goes out, still in lockstep
+            self.awaiting = {}
+            return False
         self.timeouts += 1
         self.silent = sorted(self.awaiting)
         stamp = next(iter(self.awaiting.values()))

@@ -80,12 +80,13 @@ class Bounds:
         import importlib
 
         from vs_sim.lockstep import FREE_RUNNING, LockstepGate
-        from vs_sim.sim_node import COMMON, SCENES
+        from vs_sim.node_scenes import SCENES
+        from vs_sim.sim_node import COMMON
 
         by_name = {s.name: s for s in specs}
         driver = node_parameters(by_name[case.driver], importlib.import_module(case.driver_module).DEFAULTS)
         given = node_parameters(by_name["sim"], {})
-        sim = {**COMMON, **SCENES[given.get("scene", COMMON["scene"])], **given}
+        sim = {**COMMON, **SCENES[given.get("scene", COMMON["scene"])].PARAMETERS, **given}
         free = LockstepGate(["any"], 1.0)  # its rule for the rate of free running
         free.state = FREE_RUNNING
         return cls(float(driver["watchdog_timeout"]), float(driver["backend_timeout"]),
