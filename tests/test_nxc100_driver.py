@@ -186,7 +186,7 @@ def test_default_workspace_holds_the_seeds_points_and_excludes_floor_and_column(
 
 
 def test_a_move_whose_answer_is_lost_runs_once_and_is_not_an_error():
-    from vs_drivers.nxc100_backends import HardwareBackend
+    from vs_drivers.nxc100_backends import HardwareBackend, JointMove
     from vs_drivers.nxc100_driver_node import DEFAULTS
 
     poll = 1.0  # a slow poll leaves a quiet second in which the next answer is the move's
@@ -200,11 +200,13 @@ def test_a_move_whose_answer_is_lost_runs_once_and_is_not_an_error():
             wait_until(lambda: emulator.accepted[hses.CMD_POSITION_READ] > reads, 2 * poll, "a poll cycle ends")
             goal = [0.40, 0.10, 0.50]
             emulator.inject("drop")
-            backend.start_move(ARM.ikine(goal), SPEEDS)
-            assert backend.is_moving()
+            backend.write(JointMove(ARM.ikine(goal), SPEEDS), None)
+            states = [backend.read()]
+            assert states[0].moving
             wait_until(lambda: len(emulator.moves) == 2, 0.5, "the move is retransmitted")
             assert [(ok, added) for _, ok, added in emulator.moves] == [(True, 0), (False, 0x2010)]
-            wait_until(lambda: not backend.is_moving(), 3.0, "the move ends, with no error raised")
+            wait_until(lambda: states.append(backend.read()) or not states[-1].moving, 3.0, "the move ends")
+            assert [s.fault for s in states if s.fault] == [], "no error reported"
             assert np.all(np.abs(emulator.pulses() - pulses_of(goal)) <= 1)
             f = backend.faults()
             assert (f["hses_moves"], f["hses_move_refusals"], f["hses_link"]) == (1, 0, "ok")

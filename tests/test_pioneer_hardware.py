@@ -12,6 +12,7 @@ from graph_helpers import wait_until
 
 from vs_drivers import arcos, visca
 from vs_drivers.emulators import EviEmulator, PioneerEmulator
+from vs_drivers.pioneer_backend import BaseCommand, HeadCommand
 from vs_drivers.pioneer_hardware import HardwareBackend
 
 LOG = logging.getLogger("test_pioneer_hardware")
@@ -56,27 +57,27 @@ def test_handshake_opens_the_session_with_motors_enabled_and_reports_at_once(rig
     robot, camera, backend = rig
     b = backend()
     assert robot.state == PioneerEmulator.CONNECTED and robot.motors_enabled
-    s = b.state()
+    s = b.read()
     assert s is not None and (s.x, s.y, s.theta, s.v, s.w, s.pan, s.tilt) == (0.0,) * 7
-    assert s.faults["base_link"] == s.faults["head_link"] == "ok"
-    assert all(v == 0 for k, v in s.faults.items() if k not in ("base_link", "head_link", "base_sips"))
+    assert b.faults()["base_link"] == b.faults()["head_link"] == "ok"
+    assert all(v == 0 for k, v in b.faults().items() if k not in ("base_link", "head_link", "base_sips"))
 
 
 def test_driving_moves_the_robot_and_odometry_matches_its_true_pose(rig):
     robot, camera, backend = rig
     b = backend()
-    b.send_base(0.3, 0.2, None)
+    b.write(BaseCommand(0.3, 0.2), None)
     # RVEL is whole deg/s: 0.2 rad/s goes out as 11 deg/s.
     wait_until(lambda: robot.setpoint() == pytest.approx((0.3, math.radians(11))), 0.2, "VEL/RVEL reach the robot")
-    wait_until(lambda: b.state().v == pytest.approx(0.3, abs=1e-3), 0.5, "state shows the robot moving")
-    assert b.state().w == pytest.approx(math.radians(11), abs=0.5 * arcos.P2DX.diff_conv_per_mm + 1e-9)
+    wait_until(lambda: b.read().v == pytest.approx(0.3, abs=1e-3), 0.5, "state shows the robot moving")
+    assert b.read().w == pytest.approx(math.radians(11), abs=0.5 * arcos.P2DX.diff_conv_per_mm + 1e-9)
     wait_until(lambda: robot.true_pose()[0] > 0.25, 2.0, "the robot drives")
-    b.send_base(0.0, 0.0, None)
+    b.write(BaseCommand(0.0, 0.0), None)
     wait_until(lambda: robot.velocity() == (0.0, 0.0), 0.3, "the robot stops")
-    sips = b.state().faults["base_sips"]
-    wait_until(lambda: b.state().faults["base_sips"] >= sips + 2, 0.5, "two SIPs of the robot at rest")
+    sips = b.faults()["base_sips"]
+    wait_until(lambda: b.faults()["base_sips"] >= sips + 2, 0.5, "two SIPs of the robot at rest")
     x, y, th = robot.true_pose()
-    s = b.state()
+    s = b.read()
     assert th > 0.05 and y > 0.0  # it turned left
     assert (s.x, s.y) == pytest.approx((x, y), abs=HALF_UNIT_M)
     assert s.theta == pytest.approx(th, abs=0.5 * arcos.P2DX.angle_conv_rad + 1e-6)
@@ -86,28 +87,28 @@ def test_driving_moves_the_robot_and_odometry_matches_its_true_pose(rig):
 def test_head_drive_moves_pan_tilt_and_the_rates_are_estimated(rig):
     robot, camera, backend = rig
     b = backend()
-    b.send_head(0.3, -0.1, None)
+    b.write(HeadCommand(0.3, -0.1), None)
     pan_rate, tilt_rate = 5 * PAN_CODE, -2 * TILT_CODE  # the nearest EVI-D30 speed codes
     wait_until(lambda: camera.rates_radps() == pytest.approx((pan_rate, tilt_rate)), 0.2, "the head slews")
     wait_until(lambda: camera.position_rad()[0] > 0.25, 2.0, "the head pans left")
-    s = b.state()
+    s = b.read()
     pan, tilt = camera.position_rad()
     # Position answers come every 0.2 s: the state lags by at most that much motion.
     assert s.pan == pytest.approx(pan, abs=0.3 * pan_rate) and s.tilt == pytest.approx(tilt, abs=0.3 * abs(tilt_rate))
     assert s.pan_rate == pytest.approx(pan_rate, rel=0.15)
     assert s.tilt_rate == pytest.approx(tilt_rate, rel=0.25)
-    b.send_head(0.0, 0.0, None)
+    b.write(HeadCommand(0.0, 0.0), None)
     wait_until(lambda: camera.rates_radps() == (0.0, 0.0), 0.2, "the head stops")
-    wait_until(lambda: (b.state().pan_rate, b.state().tilt_rate) == (0.0, 0.0), 1.0, "estimated rates fall to 0")
-    s = b.state()
+    wait_until(lambda: (b.read().pan_rate, b.read().tilt_rate) == (0.0, 0.0), 1.0, "estimated rates fall to 0")
+    s = b.read()
     assert (s.pan, s.tilt) == pytest.approx(camera.position_rad(), abs=0.6 / visca.EVI_D30.pan_units_per_rad)
 
 
 def test_stop_stops_base_and_head_promptly(rig):
     robot, camera, backend = rig
     b = backend()
-    b.send_base(0.2, 0.3, None)
-    b.send_head(-0.4, 0.2, None)
+    b.write(BaseCommand(0.2, 0.3), None)
+    b.write(HeadCommand(-0.4, 0.2), None)
     wait_until(lambda: robot.velocity()[0] > 0 and camera.rates_radps()[0] < 0, 0.5, "both move")
     b.stop(None)
     took = wait_until(lambda: robot.setpoint() == (0.0, 0.0) and camera.rates_radps() == (0.0, 0.0), 0.2,
@@ -118,8 +119,8 @@ def test_stop_stops_base_and_head_promptly(rig):
 def test_close_leaves_the_robot_stopped_with_motors_disabled(rig):
     robot, camera, backend = rig
     b = backend()
-    b.send_base(0.2, 0.0, None)
-    b.send_head(0.3, 0.0, None)
+    b.write(BaseCommand(0.2, 0.0), None)
+    b.write(HeadCommand(0.3, 0.0), None)
     wait_until(lambda: robot.velocity()[0] > 0 and camera.rates_radps()[0] > 0, 0.5, "both move")
     start = time.monotonic()
     b.close()
@@ -131,33 +132,33 @@ def test_close_leaves_the_robot_stopped_with_motors_disabled(rig):
     motors_off = cmds.index((arcos.ENABLE, 0))
     assert stop_at < motors_off and (arcos.CLOSE, None) in cmds[motors_off:]  # (2, None) is also SYNC2
     assert robot.setpoint() == robot.velocity() == (0.0, 0.0)
-    assert "closed" in raises_runtime_error(lambda: b.send_base(0.1, 0.0, None))
+    assert "closed" in raises_runtime_error(lambda: b.write(BaseCommand(0.1, 0.0), None))
     b.close()  # a second close is harmless
 
 
 def test_corrupted_sips_are_counted_and_never_make_odometry_jump(rig):
     robot, camera, backend = rig
     b = backend()
-    b.send_base(0.2, 0.0, None)
-    wait_until(lambda: b.state().v > 0.1, 0.5, "the robot drives")
+    b.write(BaseCommand(0.2, 0.0), None)
+    wait_until(lambda: b.read().v > 0.1, 0.5, "the robot drives")
     robot.corrupt_next(3)  # XPOS high byte flipped: a 3.4 m jump if it were believed
     xs = []
     while len(xs) < 8:
-        sips = b.state().faults["base_sips"]
-        wait_until(lambda: b.state().faults["base_sips"] > sips, 0.5, "the next good SIP")
-        xs.append(b.state().x)
+        sips = b.faults()["base_sips"]
+        wait_until(lambda: b.faults()["base_sips"] > sips, 0.5, "the next good SIP")
+        xs.append(b.read().x)
         assert xs[-1] <= robot.true_pose()[0] + HALF_UNIT_M  # never ahead of the robot
-    f = b.state().faults
+    f = b.faults()
     assert f["base_bad_checksum"] == 3 and f["base_link"] == "ok"
     # Three lost SIPs in a row leave at most a 0.08 m step at 0.2 m/s.
     assert all(0.0 < b2 - a < 0.1 for a, b2 in zip(xs, xs[1:])), xs
     robot.truncate_next(1)
     robot.inject_garbage(b"\x00\x11\x22")
-    wait_until(lambda: b.state().faults["base_truncated"] == 1, 0.5, "a truncated SIP is counted")
-    assert b.state().faults["base_garbage_bytes"] >= 3
+    wait_until(lambda: b.faults()["base_truncated"] == 1, 0.5, "a truncated SIP is counted")
+    assert b.faults()["base_garbage_bytes"] >= 3
     camera.corrupt_next(1)  # the next position answer: a byte with bit 7 set inside it
-    wait_until(lambda: b.state().faults["head_timeouts"] == 1, 1.0, "the lost answer is a timeout")
-    f = b.state().faults
+    wait_until(lambda: b.faults()["head_timeouts"] == 1, 1.0, "the lost answer is a timeout")
+    f = b.faults()
     assert f["head_truncated"] + f["head_malformed"] >= 1 and f["head_link"] == "ok"
 
 
@@ -187,26 +188,26 @@ def test_unreachable_devices_fail_clearly_naming_the_port(rig, tmp_path):
 def test_a_robot_that_falls_silent_is_reported_then_reconnected_stopped(rig):
     robot, camera, backend = rig
     b = backend()
-    b.send_base(0.2, 0.0, None)
+    b.write(BaseCommand(0.2, 0.0), None)
     wait_until(lambda: robot.velocity()[0] > 0, 0.5, "the robot drives")
     robot.set_silent(True)
     errors = []
-    took = wait_until(lambda: errors.append(raises_runtime_error(lambda: b.send_base(0.2, 0.0, None))) or errors[-1],
+    took = wait_until(lambda: errors.append(raises_runtime_error(lambda: b.write(BaseCommand(0.2, 0.0), None))) or errors[-1],
                       2.0, "send_base reports the lost link")
     assert 1.0 <= took <= 1.4, took
     assert robot.slave_path in errors[-1] and "no SIP for" in errors[-1]
-    f = b.state().faults
+    f = b.faults()
     assert f["base_link"] == errors[-1] and f["base_sip_timeouts"] == 1
     assert "base link" in raises_runtime_error(lambda: b.stop(None))
     # The robot still hears: the backend told it to stop when it lost the link.
     wait_until(lambda: robot.setpoint() == (0.0, 0.0), 0.2, "the robot is told to stop")
     robot.set_silent(False)
-    wait_until(lambda: raises_runtime_error(lambda: b.send_base(0.0, 0.0, None)) is None, 3.0, "the link is back")
-    f = b.state().faults
+    wait_until(lambda: raises_runtime_error(lambda: b.write(BaseCommand(0.0, 0.0), None)) is None, 3.0, "the link is back")
+    f = b.faults()
     assert f["base_reconnects"] == 1 and f["base_link"] == "ok"
     assert robot.motors_enabled and robot.setpoint() == (0.0, 0.0)  # resumed stopped
-    assert b.state().x == pytest.approx(robot.true_pose()[0], abs=HALF_UNIT_M)  # odometry carried on
-    b.send_base(0.2, 0.0, None)
+    assert b.read().x == pytest.approx(robot.true_pose()[0], abs=HALF_UNIT_M)  # odometry carried on
+    b.write(BaseCommand(0.2, 0.0), None)
     wait_until(lambda: robot.velocity()[0] > 0, 0.5, "a fresh command drives again")
 
 
@@ -214,17 +215,17 @@ def test_a_silent_head_is_reported_while_the_base_carries_on(rig):
     robot, camera, backend = rig
     b = backend()
     camera.set_silent(True)
-    took = wait_until(lambda: raises_runtime_error(lambda: b.send_head(0.0, 0.0, None)) is not None,
+    took = wait_until(lambda: raises_runtime_error(lambda: b.write(HeadCommand(0.0, 0.0), None)) is not None,
                       1.5, "send_head reports the lost head")
-    error = raises_runtime_error(lambda: b.send_head(0.0, 0.0, None))
+    error = raises_runtime_error(lambda: b.write(HeadCommand(0.0, 0.0), None))
     assert camera.slave_path in error and "3 VISCA timeouts in a row" in error
     assert took <= 3 * SERIAL_TIMEOUT + 0.4
-    assert b.state().faults["head_timeouts"] >= 3 and b.state().faults["base_link"] == "ok"
-    b.send_base(0.1, 0.0, None)
+    assert b.faults()["head_timeouts"] >= 3 and b.faults()["base_link"] == "ok"
+    b.write(BaseCommand(0.1, 0.0), None)
     wait_until(lambda: robot.setpoint()[0] == pytest.approx(0.1), 0.5, "the base still takes commands")
     camera.set_silent(False)
-    wait_until(lambda: b.state().faults["head_reconnects"] == 1, 3.0, "the head is back")
-    b.send_head(0.3, 0.0, None)
+    wait_until(lambda: b.faults()["head_reconnects"] == 1, 3.0, "the head is back")
+    b.write(HeadCommand(0.3, 0.0), None)
     wait_until(lambda: camera.rates_radps()[0] > 0, 0.3, "the head slews again")
 
 

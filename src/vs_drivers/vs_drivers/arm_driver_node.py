@@ -27,7 +27,8 @@ simulated time would (vs_drivers.guarded_driver); it moves again on a fresh comm
 again.
 
 ``backend:=sim`` drives the pybullet arm over sim/joint_velocity and reads sim/joint_states; a
-hardware backend for a real arm offers the same four methods as :class:`SimBackend`.
+hardware backend for a real arm is a vs_drivers.hardware_interface.HardwareInterface as :class:`SimBackend`
+is, written velocities (rad/s in the configured joint order) and read :class:`ArmState`.
 """
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ from vs_runtime.ros import Node, run_node
 from vs_control.serial_arm import SerialArm, make_arm
 from vs_drivers.command_guard import CommandGuard, SilenceWatch
 from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, GuardedDriver, hear_clock
+from vs_drivers.hardware_interface import HardwareInterface, Stamp
 
 ARM_MODEL_DEFAULT = "pa10"  # the seed's arm
 ENCODER_TOLERANCE = 0.05  # rad past the arm's range that its encoders may still read
@@ -104,14 +106,12 @@ class JointLimits(NamedTuple):
         return cls(names, speeds, lows, highs, margin)
 
 
-class SimBackend:
+class SimBackend(HardwareInterface[Sequence[float], ArmState]):
     """The pybullet arm behind topics: sim/joint_velocity out, sim/joint_states (the encoders) in.
 
-    The interface of every arm backend: ``send(velocities, stamp)`` (rad/s in the configured joint
-    order, stamp a builtin_interfaces/Time), ``stop(stamp)``, ``state()`` (an :class:`ArmState`, or
-    None while the arm has not reported, or the simulator has sent neither a joint state nor /clock,
-    which it repeats while it waits in lockstep, for ``timeout_s`` of wall time), ``close()``; a device
-    failure raises RuntimeError.
+    ``read()`` is None while the arm has not reported, after a malformed joint state, or while the
+    simulator has sent neither a joint state nor /clock (which it repeats while it waits in lockstep)
+    for ``timeout_s`` of wall time.
     """
 
     def __init__(self, node, names: Sequence[str], timeout_s: float, frame: str) -> None:
@@ -123,16 +123,19 @@ class SimBackend:
         node.create_subscription(JointState, "sim/joint_states", self._on_joint_states, 10)
         self._state: ArmState | None = None
 
-    def send(self, velocities: Sequence[float], stamp) -> None:
+    def write(self, velocities: Sequence[float], stamp: Stamp) -> None:
         msg = JointState(name=self._names, position=[], velocity=[float(v) for v in velocities], effort=[])
         msg.header.stamp, msg.header.frame_id = stamp, self._frame
         self._pub.publish(msg)
 
-    def stop(self, stamp) -> None:
-        self.send([0.0] * len(self._names), stamp)
+    def stop(self, stamp: Stamp) -> None:
+        self.write([0.0] * len(self._names), stamp)
 
-    def state(self) -> ArmState | None:
+    def read(self) -> ArmState | None:
         return None if self.link.silence() else self._state
+
+    def silence(self) -> str:
+        return self.link.silence()
 
     def close(self) -> None:
         """Nothing to release: the topics go with the node."""
@@ -170,6 +173,7 @@ class ArmDriver(GuardedDriver, Node):
         self.guard = CommandGuard(self.p["watchdog_timeout"], self.p["max_command_age"], self.get_logger(), "the arm",
                                   extra_counts=("limit_stops",))
         self.backend = self._make_backend(self.p["backend"])
+        self.arm_reported = False  # whether the arm has ever reported a joint state: why a command is refused
         self.joints_pub = self.create_publisher(JointState, "joint_states", 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(JointState, "joint_velocity_cmd", self.on_command, 10)
@@ -177,7 +181,7 @@ class ArmDriver(GuardedDriver, Node):
         self.get_logger().info(f"backend {self.p['backend']}, arm {self.arm.name}, joints {self.joints.names}, "
                                f"watchdog {self.p['watchdog_timeout']} s")
 
-    def _make_backend(self, kind: str) -> SimBackend:
+    def _make_backend(self, kind: str) -> HardwareInterface[Sequence[float], ArmState]:
         if kind == "sim":
             return SimBackend(self, self.joints.names, self.p["backend_timeout"], self.p["base_frame"])
         raise ValueError(f"backend must be 'sim' (the only arm backend so far), got {kind!r}")
@@ -185,7 +189,7 @@ class ArmDriver(GuardedDriver, Node):
     # -- commands -----------------------------------------------------------------------------
     def on_command(self, msg: JointState) -> None:
         velocities = self._checked(msg)
-        self.guard.call(lambda: self.backend.send(velocities, msg.header.stamp))
+        self.guard.call(lambda: self.backend.write(velocities, msg.header.stamp))
 
     def _checked(self, msg: JointState) -> list[float]:
         """The velocities to send for ``msg`` in the configured order: zeros unless it is safe to move."""
@@ -197,11 +201,10 @@ class ArmDriver(GuardedDriver, Node):
         if len(rates) != len(names):
             self.guard.refuse(f"joint_velocity_cmd has {len(rates)} velocities for the {len(names)} joints {names}")
             return zeros
-        state = self.backend.state()
+        state = self._read()
         if state is None:
-            link = self.backend.link
             self.guard.refuse(f"joint_velocity_cmd while the arm does not report a joint state: "
-                              f"{link.silence() or 'its last one was malformed'}" if link.reported else
+                              f"{self.backend.silence() or 'its last one was malformed'}" if self.arm_reported else
                               "joint_velocity_cmd before the arm reported a joint state")
             return zeros
         if not all(math.isfinite(q) for q in state.position):
@@ -232,11 +235,16 @@ class ArmDriver(GuardedDriver, Node):
                                   throttle_duration_sec=2.0)
         return [0.0 if n in stopped else v for n, v in zip(j.names, values)]
 
+    def _read(self) -> ArmState | None:
+        state = self.backend.read()
+        self.arm_reported = self.arm_reported or state is not None
+        return state
+
     # -- periodic -----------------------------------------------------------------------------
     def tick(self) -> None:
         now = self.get_clock().now()
         self.hold_if_tripped(now.nanoseconds)
-        state = self.backend.state()
+        state = self._read()
         if state is None:
             return
         msg = JointState(name=self.joints.names, position=list(state.position), velocity=list(state.velocity),

@@ -26,6 +26,7 @@ from typing import Callable, Sequence
 from vs_common.diagnostics import ERROR, OK, WARN
 from vs_common.e_stop import EStopStart
 from vs_common.stamps import age_problem, stamp_ns as _stamp_ns
+from vs_drivers.hardware_interface import HardwareInterface, Stamp
 
 LOG_PERIOD = 2.0  # s between two log lines of one kind of failure: a 50 Hz stream of them says nothing more
 
@@ -252,7 +253,7 @@ class CommandGuard:
         return OK, "driving"
 
 
-def stop_on_exit(backend, stamp, logger, what: str) -> None:
+def stop_on_exit(backend: HardwareInterface | None, stamp: Stamp, logger, what: str) -> None:
     """Leave the robot stopped and its device released as the node goes; a device that fails is logged.
 
     ``backend`` may be None: the node failed before it had one.

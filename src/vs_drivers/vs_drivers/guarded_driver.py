@@ -1,12 +1,12 @@
 """What every velocity driver node does with its CommandGuard and its backend, whatever it drives.
 
 A mixin for the driver nodes (put it before ``Node``): they set ``self.guard`` (a
-:class:`~vs_drivers.command_guard.CommandGuard`), ``self.backend`` (with ``stop(stamp)`` and
-``close()``) and ``held`` (what a stop holds, for the log), and get the e-stop callback, the
-watchdog's hold, the hold of a robot fallen silent, the stamp of the stops they send of their own
-accord, and a stop on exit.
+:class:`~vs_drivers.command_guard.CommandGuard`), ``self.backend`` (a
+:class:`~vs_drivers.hardware_interface.HardwareInterface`) and ``held`` (what a stop holds, for the
+log), and get the e-stop callback, the watchdog's hold, the hold of a robot fallen silent, the stamp
+of the stops they send of their own accord, and a stop on exit.
 
-A robot that stops reporting is held: a backend's ``state()`` is None while its device has not
+A robot that stops reporting is held: a backend's ``read()`` is None while its device has not
 reported for ``backend_timeout`` (s of wall time, default ``BACKEND_TIMEOUT_S``), and
 ``start_loops`` checks that on a steady clock, because a simulator that is stopped or dies stops
 /clock too, and then no timer on simulated time runs: the guard trips (a fresh command resumes, once
@@ -33,6 +33,7 @@ from vs_runtime.ros import Clock, ClockType, Duration, QoSProfile, ReliabilityPo
 # E_STOP_DEFAULTS: what every driver declares through subscribe_e_stop, part of this module's API
 from vs_common.e_stop import E_STOP_DEFAULTS, EStopWatch, subscribe_e_stop as subscribe_any_e_stop  # noqa: F401
 from vs_drivers.command_guard import SilenceWatch, stop_on_exit
+from vs_drivers.hardware_interface import HardwareInterface
 
 # s of wall time without a report from the robot before it is held: as long as the Pioneer hardware
 # backend gives the base's SIPs (vs_drivers.pioneer_hardware.SIP_SILENCE_S)
@@ -91,19 +92,19 @@ class GuardedDriver:
         self.create_timer(1.0, self.report)
 
     def hold_if_silent(self) -> None:
-        """A backend with no state (``state()`` None: silent, or not reported yet) trips the guard; the
+        """A backend with no state (``read()`` None: silent, or not reported yet) trips the guard; the
         robot gets a stop as it trips (a stopped simulator applies it when it resumes)."""
-        if self.backend.state() is None and self.guard.hold(f"no state from {self.held} for "
+        if self.backend.read() is None and self.guard.hold(f"no state from {self.held} for "
                                                             f"{self.p['backend_timeout']} s of wall time: stopping"):
             self.guard.call(lambda: self.backend.stop(self.hold_stamp()))
 
     def destroy_node(self) -> None:
         # the backend is absent when the node failed before it had one
-        backend = getattr(self, "backend", None)
+        backend: HardwareInterface | None = getattr(self, "backend", None)
         stop_on_exit(backend, self.get_clock().now().to_msg(), self.get_logger(), self.held)
         # A stop sent over topics goes out after publish() returns (Fast DDS writes asynchronously), and a
         # writer destroyed before its readers have it loses it: 1 exit in 12 ended on a moving command.
-        for pub in getattr(backend, "publishers", ()):
+        for pub in (backend.publishers if backend is not None else ()):
             if not pub.wait_for_all_acked(Duration(seconds=EXIT_ACK_TIMEOUT_S)):
                 self.get_logger().warning(f"the stop on {pub.topic_name} was not acknowledged within "
                                           f"{EXIT_ACK_TIMEOUT_S} s")

@@ -45,6 +45,7 @@ from vs_control.icaro import JOINT_NAMES
 from vs_drivers.command_guard import LOG_PERIOD, CommandGuard, SilenceWatch
 from vs_drivers.dspace_link import BoardLink
 from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, E_STOP_DEFAULTS, GuardedDriver, hear_clock
+from vs_drivers.hardware_interface import HardwareInterface, Stamp
 from vs_runtime.interfaces import Bool, DiagnosticArray, JointState
 from vs_runtime.ros import Node, qos_profile_latched, run_node
 
@@ -91,17 +92,29 @@ class IcaroState(NamedTuple):
     valve_closed: bool | None  # None: not known (never commanded, in simulation)
 
 
+class TorqueCommand(NamedTuple):
+    """The carriages' efforts (N) in the configured joint order: the brakes come off to apply them."""
+
+    efforts: Sequence[float]
+
+
+class GripperCommand(NamedTuple):
+    """The gripper's valve: on a topic of its own, it leaves the torque and the brakes as they are."""
+
+    closed: bool
+
+
+IcaroCommand = TorqueCommand | GripperCommand
+
+
 def saturate(values: Sequence[float], limits: Sequence[float]) -> tuple[list[float], bool]:
     """Each value clipped to +-its limit; and whether any was."""
     out = [math.copysign(min(abs(v), lim), v) for v, lim in zip(values, limits)]
     return out, out != list(values)
 
 
-class SimBackend:
-    """The pybullet platform behind topics. Every backend offers ``send(efforts, stamp)``, ``stop(stamp)``
-    (zero torque, brakes), ``set_gripper(closed)``, ``state()`` (an :class:`IcaroState`, None while the
-    robot is silent or has not reported), ``silence()`` (why it is silent, "" if not), ``faults()`` and
-    ``close()``; a device failure raises RuntimeError."""
+class SimBackend(HardwareInterface[IcaroCommand, IcaroState]):
+    """The pybullet platform behind topics; ``stop`` is zero torque with the brakes, as on the board."""
 
     def __init__(self, node, names: Sequence[str], timeout_s: float, frame: str) -> None:
         self._names, self._frame = list(names), frame
@@ -117,20 +130,20 @@ class SimBackend:
         self._valve: bool | None = None
         self._state: IcaroState | None = None
 
-    def send(self, efforts: Sequence[float], stamp) -> None:
-        self._publish_effort(efforts, stamp)
-        self._set_brakes(False)
+    def write(self, command: IcaroCommand, stamp: Stamp) -> None:
+        if isinstance(command, GripperCommand):
+            self._valve = bool(command.closed)
+            self._gripper.publish(Bool(data=self._valve))
+        else:
+            self._publish_effort(command.efforts, stamp)
+            self._set_brakes(False)
 
-    def stop(self, stamp) -> None:
+    def stop(self, stamp: Stamp) -> None:
         # brakes first: zero torque without them lets the platform fall
         self._set_brakes(True)
         self._publish_effort([0.0] * len(self._names), stamp)
 
-    def set_gripper(self, closed: bool) -> None:
-        self._valve = bool(closed)
-        self._gripper.publish(Bool(data=self._valve))
-
-    def state(self) -> IcaroState | None:
+    def read(self) -> IcaroState | None:
         return None if self.link.silence() else self._state
 
     def silence(self) -> str:
@@ -172,26 +185,24 @@ class SimBackend:
         self.link.heard()
 
 
-class HardwareBackend:
+class HardwareBackend(HardwareInterface[IcaroCommand, IcaroState]):
     """The real-time board over UDP (vs_drivers.dspace_link.BoardLink); the joints in the model's order."""
-
-    publishers = ()
 
     def __init__(self, p: dict) -> None:
         self.link = BoardLink(p["board.host"], p["board.port"], rate_hz=p["board.rate"],
                               timeout_s=p["backend_timeout"], hold_after_s=p["watchdog_timeout"],
                               max_age_s=p["board.max_reply_age"])
 
-    def send(self, efforts: Sequence[float], stamp) -> None:
-        self.link.set_torque(efforts)
+    def write(self, command: IcaroCommand, stamp: Stamp) -> None:
+        if isinstance(command, GripperCommand):
+            self.link.set_valve(command.closed)
+        else:
+            self.link.set_torque(command.efforts)
 
-    def stop(self, stamp) -> None:
+    def stop(self, stamp: Stamp) -> None:
         self.link.brake()
 
-    def set_gripper(self, closed: bool) -> None:
-        self.link.set_valve(closed)
-
-    def state(self) -> IcaroState | None:
+    def read(self) -> IcaroState | None:
         s = self.link.state()
         if s is None:
             return None
@@ -253,7 +264,7 @@ class IcaroDriver(GuardedDriver, Node):
         if efforts is None:
             self.guard.call(lambda: self.backend.stop(msg.header.stamp))
         else:
-            self.guard.call(lambda: self.backend.send(efforts, msg.header.stamp))
+            self.guard.call(lambda: self.backend.write(TorqueCommand(efforts), msg.header.stamp))
 
     def _checked(self, msg: JointState) -> list[float] | None:
         """The efforts to apply for ``msg`` in the configured order, saturated; None: brake."""
@@ -264,7 +275,7 @@ class IcaroDriver(GuardedDriver, Node):
         if len(efforts) != len(names):
             self.guard.refuse(f"effort_cmd has {len(efforts)} efforts for the {len(names)} joints {names}")
             return None
-        state = self.backend.state()
+        state = self.backend.read()
         if state is None:
             self.guard.refuse("effort_cmd while the robot does not report: "
                               f"{self.backend.silence() or 'its last state was malformed'}")
@@ -307,7 +318,7 @@ class IcaroDriver(GuardedDriver, Node):
         if silence:
             self._refuse_gripper(f"gripper/cmd {what} while the robot does not report: {silence}")
             return
-        self.guard.call(lambda: self.backend.set_gripper(closed))
+        self.guard.call(lambda: self.backend.write(GripperCommand(closed), self.get_clock().now().to_msg()))
 
     def _refuse_gripper(self, reason: str) -> None:
         self.guard.counts["gripper_refused"] += 1
@@ -318,7 +329,7 @@ class IcaroDriver(GuardedDriver, Node):
     def tick(self) -> None:
         now = self.get_clock().now()
         self.hold_if_tripped(now.nanoseconds)
-        state = self.backend.state()
+        state = self.backend.read()
         if state is None:
             return
         msg = JointState(name=self.names, position=list(state.position), velocity=list(state.velocity),

@@ -1,27 +1,33 @@
-"""What the NXC-100 driver node asks of the arm below it, and the two arms: the pybullet model and the real cabinet.
+"""What the NXC-100 driver node tells the arm below it and hears from it, and the two arms: the pybullet model and
+the real cabinet.
 
 The NXC-100 is a point-to-point controller (seed 001, chapter 3): it is given one joint target, goes
-there, and cannot be pre-empted. A backend therefore offers exactly that: start one move, say whether
-it is still running, say where the joints are, hold (stop and stay stopped). The driver node above it
-owns the queue and every safety check; a backend only refuses what the arm itself would refuse.
+there, and cannot be pre-empted. Through the drivers' one contract (vs_drivers.hardware_interface) a
+backend therefore takes a :class:`JointMove` (one move) or a :class:`Release` (of the hold ``stop`` put
+on: the controller's hold stops the arm and keeps it stopped, refusing moves, until released), and
+reads an :class:`Nxc100State`: where the joints are, whether a move still runs, and why the arm cannot
+move. The driver node above it owns the queue and every safety check; a backend only refuses what the
+arm itself would refuse.
 
 Joint order everywhere is (S, L, U, R, B, T), angles in radians in the DH convention of
 vs_control.hp3jc, speeds in rad/s.
 
 Errors: every method returns promptly. A lost link, a controller fault (alarm, servo off, a hold the
-driver did not ask for) or a refused move raises RuntimeError with the reason from ``is_moving``
-(a refused move once, the others for as long as they last), and from ``start_move`` and ``hold``
-while the link is down.
+driver did not ask for) or a refused move is ``read().fault`` (a refused move once, the others for as
+long as they last): the joints are still reported meanwhile. ``write`` and ``stop`` raise
+RuntimeError while the link is down.
 """
 from __future__ import annotations
 
 import threading
 from collections import deque
-from typing import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from vs_drivers import hses
+from vs_drivers.hardware_interface import HardwareInterface, Stamp
 
 JOINT_NAMES = ("s", "l", "u", "r", "b", "t")
 
@@ -41,37 +47,34 @@ def _move_args(q_target: np.ndarray, speeds: np.ndarray) -> tuple[np.ndarray, np
     return q, qd
 
 
-class ArmBackend:
-    """Interface of a point-to-point arm (see the module docstring for units and errors)."""
+class JointMove(NamedTuple):
+    """A joint-interpolated move to ``q_target`` (6,) rad, each joint at most at its ``speeds`` (6,) rad/s.
 
-    def start_move(self, q_target: np.ndarray, speeds: np.ndarray) -> None:
-        """Start a joint-interpolated move to ``q_target`` (6,) rad; ``speeds`` (6,) rad/s are per-joint caps.
+    Written only while the arm is not moving: the controller cannot take a second move while one runs.
+    """
 
-        Only call when ``is_moving()`` is False: the arm cannot take a second move while one runs.
-        """
-        raise NotImplementedError
-
-    def is_moving(self) -> bool:
-        """True from ``start_move`` until the arm has arrived (or was held)."""
-        raise NotImplementedError
-
-    def joint_positions(self) -> np.ndarray | None:
-        """Newest measured joint angles (6,) rad, None until the arm has reported."""
-        raise NotImplementedError
-
-    def hold(self, on: bool) -> None:
-        """``on``: stop where the arm is and refuse moves until ``hold(False)``."""
-        raise NotImplementedError
-
-    def faults(self) -> dict:
-        """Counters and link state for /diagnostics."""
-        return {}
-
-    def close(self) -> None:
-        """Leave the arm stopped and release the link."""
+    q_target: np.ndarray
+    speeds: np.ndarray
 
 
-class SimBackend(ArmBackend):
+@dataclass(frozen=True)
+class Release:
+    """Lift the hold that ``stop`` put on: the arm takes moves again (the e-stop's release)."""
+
+
+Nxc100Command = JointMove | Release
+
+
+class Nxc100State(NamedTuple):
+    """What the arm reports: its newest measured joint angles (6,) rad, whether a move still runs (from the
+    ``JointMove`` written until the arm has arrived, or was held), and why it cannot move ("" if it can)."""
+
+    position: np.ndarray
+    moving: bool
+    fault: str = ""
+
+
+class SimBackend(HardwareInterface[Nxc100Command, Nxc100State]):
     """The pybullet HP3JC behind topics: ``sim/joint_command`` out, ``sim/joint_states`` in.
 
     The sim moves all joints so that they arrive together at the given speeds. A move is done when
@@ -110,14 +113,17 @@ class SimBackend(ArmBackend):
             self._qd = np.array([vel.get(n, 0.0) for n in JOINT_NAMES], dtype=float)
             self._counts["sim_joint_states"] += 1
 
-    def _command(self, q: np.ndarray, speeds: np.ndarray) -> None:
+    def _command(self, q: np.ndarray, speeds: np.ndarray, stamp: Stamp) -> None:
         msg = self._msg_type(name=list(JOINT_NAMES), position=[float(v) for v in q],
                              velocity=[float(v) for v in speeds], effort=[])
-        msg.header.stamp, msg.header.frame_id = self._clock.now().to_msg(), "base_link"  # the arm's joints
+        msg.header.stamp, msg.header.frame_id = stamp, "base_link"  # the arm's joints
         self._pub.publish(msg)
 
-    def start_move(self, q_target: np.ndarray, speeds: np.ndarray) -> None:
-        q, qd = _move_args(q_target, speeds)
+    def write(self, command: Nxc100Command, stamp: Stamp) -> None:
+        if isinstance(command, Release):
+            self._held = False
+            return
+        q, qd = _move_args(command.q_target, command.speeds)
         if self._held:
             raise RuntimeError("move refused: the arm is held")
         start = self._q if self._q is not None else q
@@ -125,47 +131,49 @@ class SimBackend(ArmBackend):
         self._deadline_ns = self._clock.now().nanoseconds + int((self._timeout_factor * duration
                                                                  + self._timeout_margin) * 1e9)
         self._target, self._speeds = q, qd
-        self._command(q, qd)
+        self._command(q, qd, stamp)
 
-    def is_moving(self) -> bool:
-        if self._target is None:
-            return False
-        if (self._q is not None and np.all(np.abs(self._q - self._target) <= self._pos_tol)
-                and np.all(np.abs(self._qd) <= self._vel_tol)):
-            self._target = None
-            return False
-        if self._clock.now().nanoseconds > self._deadline_ns:
-            target, self._target = self._target, None
-            self._counts["sim_move_timeouts"] += 1
-            where = "no joint states" if self._q is None else f"joints at {np.round(self._q, 4).tolist()} rad"
-            raise RuntimeError(f"sim move to {np.round(target, 4).tolist()} rad did not arrive in time ({where})")
-        return True
+    def read(self) -> Nxc100State | None:
+        """None until the first joint state; the move ends as the joints arrive, or fails at its deadline."""
+        if self._q is None:
+            return None
+        fault = ""
+        if self._target is not None:
+            if np.all(np.abs(self._q - self._target) <= self._pos_tol) and np.all(np.abs(self._qd) <= self._vel_tol):
+                self._target = None
+            elif self._clock.now().nanoseconds > self._deadline_ns:
+                target, self._target = self._target, None
+                self._counts["sim_move_timeouts"] += 1
+                fault = (f"sim move to {np.round(target, 4).tolist()} rad did not arrive in time "
+                         f"(joints at {np.round(self._q, 4).tolist()} rad)")
+        return Nxc100State(self._q.copy(), self._target is not None, fault)
 
-    def joint_positions(self) -> np.ndarray | None:
-        return None if self._q is None else self._q.copy()
+    def silence(self) -> str:
+        # not from read(): that ends a move that has arrived or timed out, which is the node's tick to see
+        return "" if self._q is not None else "the simulator has not sent sim/joint_states yet"
 
-    def hold(self, on: bool) -> None:
-        self._held = bool(on)
-        if on and self._q is not None:
+    def stop(self, stamp: Stamp) -> None:
+        self._held = True
+        if self._q is not None:
             # The sim replaces a running move's target: commanding where the arm is stops it there.
-            self._command(self._q, self._speeds if self._speeds is not None else np.ones(6))
+            self._command(self._q, self._speeds if self._speeds is not None else np.ones(6), stamp)
             self._target = None
 
     def faults(self) -> dict:
         return dict(self._counts)
 
     def close(self) -> None:
-        self.hold(True)
+        self.stop(self._clock.now().to_msg())
 
 
-class HardwareBackend(ArmBackend):
+class HardwareBackend(HardwareInterface[Nxc100Command, Nxc100State]):
     """The NXC-100 cabinet over HSES (vs_drivers.hses): pulse moves (0x8B), status and position polls.
 
     One background thread owns the UDP client. Each cycle it sends the commands the node queued
     (moves, holds) in order, then reads the status (0x72) and the pulse position (0x75), then waits
     ``hses.poll_period`` or until the node queues a command. The node's calls only swap data under a lock, so they never wait on UDP.
-    ``is_moving`` stays True from ``start_move`` until a status read that followed the controller's
-    acceptance of the move shows the running flag down.
+    ``read().moving`` stays True from the ``JointMove`` written until a status read that followed the
+    controller's acceptance of the move shows the running flag down.
 
     The command hold (0x83 instance 1) is kept equal to what the node last asked for: every status
     read that shows it different re-sends it, so a hold asked for while the link was down reaches the
@@ -227,8 +235,11 @@ class HardwareBackend(ArmBackend):
 
     # -- the node's side -------------------------------------------------------------------------
 
-    def start_move(self, q_target: np.ndarray, speeds: np.ndarray) -> None:
-        q, qd = _move_args(q_target, speeds)
+    def write(self, command: Nxc100Command, stamp: Stamp) -> None:
+        if isinstance(command, Release):
+            self._hold(False)
+            return
+        q, qd = _move_args(command.q_target, command.speeds)
         pulses = hses.radians_to_pulses(q, self._ppr)
         # One speed for all axes, in % of each axis's maximum: the largest that exceeds no requested speed.
         percent = float(min(100.0, 100.0 * np.min(qd / self._qd_max)))
@@ -238,21 +249,24 @@ class HardwareBackend(ArmBackend):
             self._pending_moves += 1
         self._wake.set()
 
-    def is_moving(self) -> bool:
+    def read(self) -> Nxc100State:
         with self._lock:
-            self._raise_if_down()
-            if self._move_error is not None:
-                error, self._move_error = self._move_error, None
-                raise RuntimeError(error)
-            if self._controller_fault is not None:
-                raise RuntimeError(self._controller_fault)
-            return self._pending_moves > 0 or self._running
+            fault = self._down() or ""
+            if not fault and self._move_error is not None:
+                fault, self._move_error = self._move_error, None  # a refused move is reported once
+            elif not fault and self._controller_fault is not None:
+                fault = self._controller_fault
+            return Nxc100State(self._q.copy(), self._pending_moves > 0 or self._running, fault)
 
-    def joint_positions(self) -> np.ndarray | None:
+    def silence(self) -> str:
+        # not from read(): that reports a refused move once, which is the node's tick to see
         with self._lock:
-            return self._q.copy()
+            return self._down() or ""
 
-    def hold(self, on: bool) -> None:
+    def stop(self, stamp: Stamp) -> None:
+        self._hold(True)
+
+    def _hold(self, on: bool) -> None:
         with self._lock:
             self._hold_wanted = bool(on)
             if on:  # moves not yet sent never will be
@@ -281,11 +295,16 @@ class HardwareBackend(ArmBackend):
         finally:
             self._client.close()
 
-    def _raise_if_down(self) -> None:
+    def _down(self) -> str | None:
+        """Why the link cannot carry a command, or None; under the lock."""
         if self._closed:
-            raise RuntimeError(f"{self._where}: backend closed")
-        if self._link_error is not None:
-            raise RuntimeError(self._link_error)
+            return f"{self._where}: backend closed"
+        return self._link_error
+
+    def _raise_if_down(self) -> None:
+        down = self._down()
+        if down is not None:
+            raise RuntimeError(down)
 
     def _drop_queued_moves(self) -> None:
         kept = deque(c for c in self._commands if c[0] != "move")

@@ -33,7 +33,8 @@ from vs_common.stamps import stamp_ns as _stamp_ns
 from vs_runtime.ros import Node, run_node
 from vs_drivers.guarded_driver import E_STOP_DEFAULTS, subscribe_e_stop
 from vs_control.hp3jc import Hp3jc, UnreachableError
-from vs_drivers.nxc100_backends import JOINT_NAMES, ArmBackend, SimBackend
+from vs_drivers.hardware_interface import HardwareInterface
+from vs_drivers.nxc100_backends import JOINT_NAMES, JointMove, Nxc100Command, Nxc100State, Release, SimBackend
 from vs_drivers.ptp_queue import GoalQueue, GoalQueueParams
 
 _ARM = Hp3jc()
@@ -119,7 +120,7 @@ class Nxc100Driver(Node):
         self.get_logger().info(f"backend {self.p['backend']}, speed {self.p['speed_fraction']:.2f} of qd_max, "
                                f"workspace {self.box_min.tolist()} .. {self.box_max.tolist()} m")
 
-    def _make_backend(self, kind: str) -> ArmBackend:
+    def _make_backend(self, kind: str) -> HardwareInterface[Nxc100Command, Nxc100State]:
         if kind == "sim":
             return SimBackend(self, self.p["sim.position_tolerance"], self.p["sim.velocity_tolerance"])
         if kind == "hardware":
@@ -210,34 +211,30 @@ class Nxc100Driver(Node):
 
     def tick(self) -> None:
         self._forget_other_timeline()
-        try:
-            busy = self.backend.is_moving()
-        except RuntimeError as exc:
-            self._backend_failed(str(exc))
-            busy = None
-        else:
-            if self.backend_error is not None:
-                self.get_logger().warning(f"backend is back: taking goals again (was: {self.backend_error})")
-                self.backend_error = None
-        if busy is False:
+        state = self.backend.read()  # once per tick: a refused move is reported once
+        if state is not None and state.fault:
+            self._backend_failed(state.fault)
+        elif self.backend_error is not None:
+            self.get_logger().warning(f"backend is back: taking goals again (was: {self.backend_error})")
+            self.backend_error = None
+        # never move an arm whose position is unknown (no state yet)
+        if state is not None and not state.fault and not state.moving:
             if self.moving is not None:
                 self.counts["moves_done"] += 1
                 self.moving = None
             if not self.e_stopped and self.backend_error is None:
                 self._start_next()
-        self._publish_joints()
+        self._publish_joints(state)
         self.publish_status()
 
     def _start_next(self) -> None:
-        if self.backend.joint_positions() is None:
-            return  # never move an arm whose position is unknown
         goal = self.queue.pop()
         if goal is None:
             return
         # Validated when queued; the joint limits and the box have not changed since.
         q = self.arm.ikine(goal.xyz)
         try:
-            self.backend.start_move(q, self.speeds)
+            self.backend.write(JointMove(q, self.speeds), self.get_clock().now().to_msg())
         except RuntimeError as exc:
             self._backend_failed(str(exc))
             return
@@ -273,18 +270,21 @@ class Nxc100Driver(Node):
         self.publish_status()
 
     def _hold(self, on: bool) -> None:
+        stamp = self.get_clock().now().to_msg()
         try:
-            self.backend.hold(on)
+            if on:
+                self.backend.stop(stamp)
+            else:
+                self.backend.write(Release(), stamp)
         except RuntimeError as exc:
             self._backend_failed(f"hold {'on' if on else 'off'} not delivered yet: {exc}")
 
     # -- reports ----------------------------------------------------------------------------------
 
-    def _publish_joints(self) -> None:
-        q = self.backend.joint_positions()
-        if q is None:
+    def _publish_joints(self, state: Nxc100State | None) -> None:
+        if state is None:
             return
-        msg = JointState(name=list(JOINT_NAMES), position=[float(v) for v in q], velocity=[], effort=[])
+        msg = JointState(name=list(JOINT_NAMES), position=[float(v) for v in state.position], velocity=[], effort=[])
         # joint coordinates have no frame; the header names the arm they belong to
         msg.header.stamp, msg.header.frame_id = self.get_clock().now().to_msg(), "base_link"
         self.joints_pub.publish(msg)

@@ -1,12 +1,19 @@
-"""What the Pioneer driver node asks of the robot below it, and the backend that is the pybullet model.
+"""What the Pioneer driver node tells the robot below it and hears from it, and the backend that is the pybullet model.
 
-A backend takes device-level commands and reports the robot's state; the driver node above it owns
-safety (watchdog, limits, emergency stop, stale commands), whatever the backend is. The hardware
-backend (vs_drivers.pioneer_hardware) speaks ARCOS to the base and VISCA to the camera head.
+A backend takes device-level commands and reports the robot's state through the drivers' one contract
+(vs_drivers.hardware_interface); the driver node above it owns safety (watchdog, limits, emergency
+stop, stale commands), whatever the backend is. The hardware backend (vs_drivers.pioneer_hardware)
+speaks ARCOS to the base and VISCA to the camera head.
+
+Base and head are two commands, not one: they come on two topics at their own rates, and a command to
+one must leave the other as it was.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from vs_drivers.hardware_interface import HardwareInterface, Stamp
 
 
 @dataclass
@@ -22,36 +29,31 @@ class PioneerState:
     tilt: float = 0.0
     pan_rate: float = 0.0
     tilt_rate: float = 0.0
-    faults: dict = field(default_factory=dict)   # counters a backend wants on /diagnostics
 
 
-class PioneerBackend:
-    """Interface: every method returns promptly; a device failure raises RuntimeError with its reason."""
+class BaseCommand(NamedTuple):
+    """The unicycle's speeds: m/s forward, rad/s about z."""
 
-    def send_base(self, v: float, w: float, stamp) -> None:
-        raise NotImplementedError
-
-    def send_head(self, pan_rate: float, tilt_rate: float, stamp) -> None:
-        raise NotImplementedError
-
-    def stop(self, stamp) -> None:
-        self.send_base(0.0, 0.0, stamp)
-        self.send_head(0.0, 0.0, stamp)
-
-    def state(self) -> PioneerState | None:
-        """The newest state, or None while the robot has not reported yet."""
-        raise NotImplementedError
-
-    def close(self) -> None:
-        """Leave the robot stopped and release the device."""
+    v: float
+    w: float
 
 
-class SimBackend(PioneerBackend):
+class HeadCommand(NamedTuple):
+    """The pan/tilt head's rates, rad/s."""
+
+    pan_rate: float
+    tilt_rate: float
+
+
+PioneerCommand = BaseCommand | HeadCommand
+
+
+class SimBackend(HardwareInterface[PioneerCommand, PioneerState]):
     """The pybullet model behind topics: sim/cmd_vel and sim/pan_tilt/cmd out, sim/odom and sim/joint_states in.
 
     Commands carry the robot's ``base_frame`` (the twist's frame, and the robot the head belongs to).
 
-    ``state()`` is None until both have come, and again while the simulator has sent none of them nor
+    ``read()`` is None until both have come, and again while the simulator has sent none of them nor
     /clock (which it repeats while it waits in lockstep) for ``timeout_s`` of wall time: it is stopped
     or dead, and vs_drivers.guarded_driver holds the robot.
     """
@@ -74,20 +76,27 @@ class SimBackend(PioneerBackend):
         self._state = PioneerState()
         self._have_odom = self._have_joints = False
 
-    def send_base(self, v: float, w: float, stamp) -> None:
-        msg = self._twist_type()
-        msg.header.stamp, msg.header.frame_id = stamp, self._frame
-        msg.twist.linear.x, msg.twist.angular.z = float(v), float(w)
-        self._base.publish(msg)
+    def write(self, command: PioneerCommand, stamp: Stamp) -> None:
+        if isinstance(command, BaseCommand):
+            msg = self._twist_type()
+            msg.header.stamp, msg.header.frame_id = stamp, self._frame
+            msg.twist.linear.x, msg.twist.angular.z = float(command.v), float(command.w)
+            self._base.publish(msg)
+        else:
+            msg = self._joint_type(name=["pan", "tilt"], position=[],
+                                   velocity=[float(command.pan_rate), float(command.tilt_rate)], effort=[])
+            msg.header.stamp, msg.header.frame_id = stamp, self._frame
+            self._head.publish(msg)
 
-    def send_head(self, pan_rate: float, tilt_rate: float, stamp) -> None:
-        msg = self._joint_type(name=["pan", "tilt"], position=[], velocity=[float(pan_rate), float(tilt_rate)],
-                               effort=[])
-        msg.header.stamp, msg.header.frame_id = stamp, self._frame
-        self._head.publish(msg)
+    def stop(self, stamp: Stamp) -> None:
+        self.write(BaseCommand(0.0, 0.0), stamp)
+        self.write(HeadCommand(0.0, 0.0), stamp)
 
-    def state(self) -> PioneerState | None:
+    def read(self) -> PioneerState | None:
         return self._state if (self._have_odom and self._have_joints and not self.link.silence()) else None
+
+    def close(self) -> None:
+        """Nothing to release: the topics go with the node."""
 
     def _on_odom(self, msg) -> None:
         import math

@@ -32,7 +32,8 @@ from vs_runtime.ros import Node, run_node
 from vs_control.marco_kinematics import MarcoParams
 from vs_drivers.command_guard import CommandGuard
 from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, GuardedDriver
-from vs_drivers.pioneer_backend import PioneerBackend, SimBackend
+from vs_drivers.hardware_interface import HardwareInterface
+from vs_drivers.pioneer_backend import BaseCommand, HeadCommand, PioneerCommand, PioneerState, SimBackend
 
 DEFAULTS = {
     "backend": "sim",
@@ -72,7 +73,7 @@ class PioneerDriver(GuardedDriver, Node):
         self.start_loops()
         self.get_logger().info(f"backend {self.p['backend']}, watchdog {self.p['watchdog_timeout']} s")
 
-    def _make_backend(self, kind: str) -> PioneerBackend:
+    def _make_backend(self, kind: str) -> HardwareInterface[PioneerCommand, PioneerState]:
         if kind == "sim":
             return SimBackend(self, self.p["backend_timeout"], self.p["base_frame"])
         if kind == "hardware":
@@ -87,7 +88,7 @@ class PioneerDriver(GuardedDriver, Node):
         """``values`` each clamped to its limit, or zeros if refused (also beyond MAX_OVERSPEED times a limit;
         ``problem``: a reason the caller found) or under the e-stop."""
         now = self.get_clock().now().nanoseconds
-        if problem is None and self.backend.state() is None:
+        if problem is None and self.backend.read() is None:
             problem = "the robot does not report its state (not yet, or no longer)"
         if problem is not None:
             self.guard.refuse(f"{what}: {problem}")
@@ -106,7 +107,7 @@ class PioneerDriver(GuardedDriver, Node):
                                                    t.angular.z],
                                 [lim.v_max] * 3 + [lim.w_max] * 3, "cmd_vel")
         v, w = checked[0], checked[5]
-        self.guard.call(lambda: self.backend.send_base(v, w, msg.header.stamp))
+        self.guard.call(lambda: self.backend.write(BaseCommand(v, w), msg.header.stamp))
 
     def on_head_cmd(self, msg: JointState) -> None:
         names, rates = list(msg.name), dict(zip(msg.name, msg.velocity))
@@ -116,13 +117,13 @@ class PioneerDriver(GuardedDriver, Node):
         pan, tilt = self._checked(msg.header.stamp, [rates.get("pan", math.nan), rates.get("tilt", math.nan)],
                                   [self.limits.pan_rate_max, self.limits.tilt_rate_max],
                                   f"pan_tilt/cmd {dict(rates)}", problem)
-        self.guard.call(lambda: self.backend.send_head(pan, tilt, msg.header.stamp))
+        self.guard.call(lambda: self.backend.write(HeadCommand(pan, tilt), msg.header.stamp))
 
     # -- periodic -----------------------------------------------------------------------------
     def tick(self) -> None:
         now = self.get_clock().now()
         self.hold_if_tripped(now.nanoseconds)
-        state = self.backend.state()
+        state = self.backend.read()
         if state is None:
             return
         stamp = now.to_msg()
@@ -146,10 +147,7 @@ class PioneerDriver(GuardedDriver, Node):
 
     def report(self) -> None:
         level, message = self.guard.status()
-        state = self.backend.state()
-        values = dict(self.guard.counts)
-        if state is not None:
-            values.update(state.faults)
+        values = {**self.guard.counts, **self.backend.faults()}
         self.diag_pub.publish(diagnostic_array(self.get_clock().now().to_msg(), f"{self.get_name()}: pioneer",
                                                level, message, values, hardware_id=self.p["backend"]))
 

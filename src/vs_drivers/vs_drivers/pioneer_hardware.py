@@ -18,9 +18,9 @@ public method returns at once.
 
 A link is declared lost when the base sends no SIP for ``SIP_SILENCE_S`` or the head misses
 ``HEAD_TIMEOUTS_LOST`` replies in a row (or a port fails). The device is then told to stop anyway
-(it may still hear), that link's ``send_*`` and ``stop`` raise RuntimeError with the reason (also
-in ``state().faults["base_link"]`` / ``["head_link"]``), and the thread retries the handshake
-every ``RETRY_S``; a successful retry counts in ``faults["base_reconnects"]`` /
+(it may still hear), a ``write`` to that link and ``stop`` raise RuntimeError with the reason (also
+in ``faults()["base_link"]`` / ``["head_link"]``), and the thread retries the handshake
+every ``RETRY_S``; a successful retry counts in ``faults()["base_reconnects"]`` /
 ``["head_reconnects"]`` and the link resumes stopped, moving again only on a new command. After a
 base reconnect odometry carries on from the robot's counters (it jumps if the robot reset them).
 
@@ -38,12 +38,11 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import replace
-
 import serial
 
 from vs_drivers.arcos import ArcosClient, ArcosError, ArcosTimeout
-from vs_drivers.pioneer_backend import PioneerBackend, PioneerState
+from vs_drivers.hardware_interface import HardwareInterface, Stamp
+from vs_drivers.pioneer_backend import BaseCommand, PioneerCommand, PioneerState
 from vs_drivers.visca import (EVI_D30, PanTiltModel, ViscaCamera, ViscaError, ViscaProtocolError, ViscaTimeout,
                                speed_code)
 
@@ -259,8 +258,8 @@ def _finite(values: tuple[float, ...], what: str) -> None:
         raise ValueError(f"{what} must be finite, got {values}")
 
 
-class HardwareBackend(PioneerBackend):
-    """PioneerBackend over the two serial ports named in ``params`` (see the module docstring).
+class HardwareBackend(HardwareInterface[PioneerCommand, PioneerState]):
+    """The Pioneer over the two serial ports named in ``params`` (see the module docstring).
 
     Construction opens both ports and completes both handshakes (RuntimeError naming the port
     otherwise), leaving the base with motors enabled and both devices stopped.
@@ -283,6 +282,7 @@ class HardwareBackend(PioneerBackend):
         self._head_cmd = (0.0, 0.0)
         self._lost = {"base": "", "head": ""}  # why each link is down, "" while it is up
         self._state: PioneerState | None = None
+        self._faults: dict = {}  # the links' counters, as of the newest snapshot
         self._close_problems: list[str] = []
         self._next_retry = {"base": 0.0, "head": 0.0}
         self._base = _BaseLink(params["base.port"], params["base.baud"], float(timeout))
@@ -309,23 +309,19 @@ class HardwareBackend(PioneerBackend):
         self._thread.start()
 
     # -- the executor thread's side ----------------------------------------------------------
-    def send_base(self, v: float, w: float, stamp) -> None:
-        _finite((v, w), "base command (v, w)")
+    def write(self, command: PioneerCommand, stamp: Stamp) -> None:
+        link = "base" if isinstance(command, BaseCommand) else "head"
+        _finite(tuple(command), f"{link} command ({', '.join(command._fields)})")
         with self._lock:
             self._check_running()
-            if self._lost["base"]:
-                raise RuntimeError(self._lost["base"])
-            self._base_cmd = (float(v), float(w))
+            if self._lost[link]:
+                raise RuntimeError(self._lost[link])
+            if link == "base":
+                self._base_cmd = (float(command.v), float(command.w))
+            else:
+                self._head_cmd = (float(command.pan_rate), float(command.tilt_rate))
 
-    def send_head(self, pan_rate: float, tilt_rate: float, stamp) -> None:
-        _finite((pan_rate, tilt_rate), "head command (pan_rate, tilt_rate)")
-        with self._lock:
-            self._check_running()
-            if self._lost["head"]:
-                raise RuntimeError(self._lost["head"])
-            self._head_cmd = (float(pan_rate), float(tilt_rate))
-
-    def stop(self, stamp) -> None:
+    def stop(self, stamp: Stamp) -> None:
         # Both links are told to stop before either one's failure is reported.
         with self._lock:
             self._check_running()
@@ -334,13 +330,14 @@ class HardwareBackend(PioneerBackend):
         if lost:
             raise RuntimeError("; ".join(lost))
 
-    def state(self) -> PioneerState | None:
-        """The newest snapshot; ``faults`` holds the counters and ``base_link`` / ``head_link``: "ok" or why not."""
+    def read(self) -> PioneerState | None:
         with self._lock:
-            if self._state is None:
-                return None
-            links = {"base_link": self._lost["base"] or "ok", "head_link": self._lost["head"] or "ok"}
-            return replace(self._state, faults={**self._state.faults, **links})
+            return self._state
+
+    def faults(self) -> dict:
+        """The links' counters, and ``base_link`` / ``head_link``: "ok" or why not, as of the same snapshot."""
+        with self._lock:
+            return {**self._faults, "base_link": self._lost["base"] or "ok", "head_link": self._lost["head"] or "ok"}
 
     def close(self) -> None:
         """Stop both devices, disable the motors, end the ARCOS session, close the ports, join the thread.
@@ -432,10 +429,10 @@ class HardwareBackend(PioneerBackend):
         """Swap in a fresh snapshot; with ``link``, set its status too ("" = up), so both change together."""
         sip, head = self._base.sip, self._head
         state = PioneerState(x=sip.x_m, y=sip.y_m, theta=sip.theta_rad, v=sip.v_mps, w=sip.w_radps,
-                             pan=head.pan, tilt=head.tilt, pan_rate=head.pan_rate, tilt_rate=head.tilt_rate,
-                             faults={**self._base.faults(), **head.faults()})
+                             pan=head.pan, tilt=head.tilt, pan_rate=head.pan_rate, tilt_rate=head.tilt_rate)
+        faults = {**self._base.faults(), **head.faults()}
         with self._lock:
-            self._state = state
+            self._state, self._faults = state, faults
             if link is not None:
                 self._lost[link.what] = lost
                 if lost and link is self._base:  # a lost link resumes stopped, moving on a new command only
