@@ -1317,7 +1317,7 @@ def test_robot_state_under_fuzz(fuzz):
     """No transform on /tf from a hostile joint state but the URDF's at its positions, finite and validly stamped;
     a good joint state after them still gets its transforms."""
     from vs_common.stamps import stamp_ns
-    from vs_common.tf import TF_QOS
+    from vs_common.tf import TF_QOS, TF_STATIC_LISTENER_QOS
     from vs_common.transforms import from_position_quaternion
     from vs_control.urdf import KinematicTree
     from vs_runtime.interfaces import JointState, String, TFMessage
@@ -1325,7 +1325,7 @@ def test_robot_state_under_fuzz(fuzz):
 
     f = fuzz("vs_drivers", "robot_state", "robot.model:=marco")
     pub = f.publisher(JointState, "joint_states")
-    tf, static = f.listen(TFMessage, "/tf", TF_QOS), f.listen(TFMessage, "/tf_static", qos_profile_latched)
+    tf, static = f.listen(TFMessage, "/tf", TF_QOS), f.listen(TFMessage, "/tf_static", TF_STATIC_LISTENER_QOS)
     description = f.listen(String, "robot_description", qos_profile_latched)
     f.connected()
     f.spin_until(lambda: description and static, 10.0, "robot_description and /tf_static")

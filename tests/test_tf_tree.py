@@ -78,7 +78,7 @@ def test_marco_graph_tf_tree_frames_and_chain(monkeypatch, tmp_path):
     its TF chain must give the simulator's true camera pose exactly."""
     from graph_helpers import private_env, spin_until
     from marco_helpers import latched_bool_publisher
-    from vs_common.tf import TF_QOS, TF_STATIC_QOS
+    from vs_common.tf import TF_QOS, TF_STATIC_LISTENER_QOS
     from vs_runtime import interfaces
     from vs_runtime.ros import qos_profile_latched
     from vs_tools.demo import graph_run
@@ -102,7 +102,7 @@ def test_marco_graph_tf_tree_frames_and_chain(monkeypatch, tmp_path):
                    max_duration=120.0) as (launcher, node):
         latched_bool_publisher(node, "/marco/e_stop", True)
         node.create_subscription(interfaces.TFMessage, "/tf", on_tf(tf), TF_QOS)
-        node.create_subscription(interfaces.TFMessage, "/tf_static", on_tf(static), TF_STATIC_QOS)
+        node.create_subscription(interfaces.TFMessage, "/tf_static", on_tf(static), TF_STATIC_LISTENER_QOS)
         node.create_subscription(interfaces.String, "/marco/robot_description", lambda m: description.append(m.data),
                                  qos_profile_latched)
         for topic, kind in HEADER_TOPICS.items():

@@ -29,3 +29,11 @@ def age_problem(age_ns: int, max_age_ns: int, subject: str) -> str | None:
     if -age_ns > max_age_ns:
         return f"{subject} stamped {-age_ns / NS_PER_S:.3f} s in the future {limit}"
     return None
+
+
+def ahead_problem(stamp_ns_: int, now_ns: int, max_ahead_ns: int, subject: str) -> str | None:
+    """Why data stamped ``stamp_ns_`` is refused at ``now_ns`` for being further ahead of the clock than
+    ``max_ahead_ns`` (None otherwise; old data is for the reader to judge). A reader that takes samples in
+    their order, each once the clock reaches it, would otherwise hold back every later one until then, and
+    one that judges freshness by age would count it fresh as long (a year, for a wrong or hostile stamp)."""
+    return age_problem(now_ns - stamp_ns_, max_ahead_ns, subject) if stamp_ns_ - now_ns > max_ahead_ns else None

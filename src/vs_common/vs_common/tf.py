@@ -14,13 +14,18 @@ from __future__ import annotations
 from typing import Iterable
 
 from vs_runtime.interfaces import TFMessage
-from vs_runtime.ros import QoSProfile, qos_profile_latched
+from vs_runtime.ros import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_latched
 
 TF_TOPIC = "/tf"
 TF_STATIC_TOPIC = "/tf_static"
 # tf2_ros's DynamicBroadcasterQoS and StaticBroadcasterQoS
 TF_QOS = QoSProfile(depth=100)
 TF_STATIC_QOS = qos_profile_latched
+# tf2_ros's StaticListenerQoS: each static broadcaster's latched sample is a writer's own, and several may
+# arrive between two spins of the reader (the simulator's and robot_state's, at start): depth 1 would keep
+# the last of them only
+TF_STATIC_LISTENER_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
 GROUND_TRUTH_PREFIX = "ground_truth/"
 
 

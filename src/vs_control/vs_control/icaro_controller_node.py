@@ -22,7 +22,7 @@ import numpy as np
 from vs_common.config_files import config_dir
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.params_util import declare_params
-from vs_common.stamps import age_problem, stamp_ns
+from vs_common.stamps import age_problem, ahead_problem, stamp_ns
 from vs_control.features import check_image_points
 from vs_control.icaro import JOINT_NAMES, read_joint_state
 from vs_control.icaro_torque_loop import TorqueLoop, move_goal
@@ -89,11 +89,10 @@ class IcaroController(Node):
     def take(self, stamp, value) -> None:
         try:
             ns = stamp_ns(stamp)
-            # the loop takes its samples in their order, each once the clock reaches it: one stamped ahead
-            # would hold back every later one until then (a year, for a wrong or hostile stamp)
-            if ns - self.get_clock().now().nanoseconds > self.loop.max_age * 1e9:
-                raise ValueError(age_problem(self.get_clock().now().nanoseconds - ns, int(self.loop.max_age * 1e9),
-                                             "the sample is"))
+            problem = ahead_problem(ns, self.get_clock().now().nanoseconds, int(self.loop.max_age * 1e9),
+                                    "the sample is")
+            if problem:
+                raise ValueError(problem)
             t = ns * 1e-9
         except (ValueError, TypeError) as exc:  # no time to file it under, not even as a loss
             self.counts["vision_refused"] += 1

@@ -19,7 +19,7 @@ from vs_common.config_files import config_dir
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
 from vs_common.e_stop import E_STOP_DEFAULTS, subscribe_e_stop
 from vs_common.params_util import declare_params
-from vs_common.stamps import age_problem, stamp_ns
+from vs_common.stamps import ahead_problem, stamp_ns
 from vs_control.icaro import IcaroRobot, read_joint_state
 from vs_control.icaro_task import DONE, FAILED, PickAndPlace, TaskParams
 from vs_control.icaro_torque_loop import MOVE_FRAME
@@ -70,9 +70,9 @@ class IcaroTask(Node):
         """Seconds of ``stamp``; ValueError for an invalid one, or one further ahead of the clock than task.max_age
         (it would count as fresh until then)."""
         ns = stamp_ns(stamp)
-        ahead = ns - self.get_clock().now().nanoseconds
-        if ahead > self.task.p.max_age * 1e9:
-            raise ValueError(age_problem(-ahead, int(self.task.p.max_age * 1e9), "it is"))
+        problem = ahead_problem(ns, self.get_clock().now().nanoseconds, int(self.task.p.max_age * 1e9), "it is")
+        if problem:
+            raise ValueError(problem)
         return ns * 1e-9
 
     def _estimate(self, stamp, value) -> None:
