@@ -35,7 +35,7 @@ def test_holds_with_the_reason_until_a_sample_is_due_and_when_it_is_stale_lost_o
     stale = tl.step(0.201, SCENARIO.q0, still)
     assert stale.brakes and stale.reason == "vision sample 0.101 s old (limit 0.1 s)"
     tl.vision(0.200, t_d)
-    tl.vision(0.150, t_d + 1.0)  # older than the last one taken: no news, not taken
+    tl.vision(0.150, t_d + [0.02, 0.02, 0.05])  # older than the last one taken: no news, not taken
     assert tl.step(0.240, SCENARIO.q0, still).reason == ""
     tl.vision(0.233, None)
     assert tl.step(0.266, SCENARIO.q0, still).reason == LOST
@@ -52,11 +52,11 @@ def test_holds_with_the_reason_until_a_sample_is_due_and_when_it_is_stale_lost_o
 
 
 def test_forces_saturate_per_carriage_at_the_drives_limit():
-    tl = loop(delay=0.0)
-    tl.vision(0.0, [3.0, -3.0, 3.25])  # 3 m off along each axis: 1200 N each in F_c at 400 N/m
+    tl = loop(delay=0.0, **{"control.pbvs.kp": [40000.0] * 3})
+    tl.vision(0.0, [0.03, -0.03, 0.28])  # 30 mm off along each axis, in view: 1200 N each in F_c at 40000 N/m
     command = tl.step(0.0, SCENARIO.q0, np.zeros(3))
     # each carriage clipped on its own, the sign kept (scaling the vector down would drop the gravity hold)
-    demand = ROBOT.gravity() + ROBOT.J @ SCENARIO.R_e_c.T @ (400.0 * np.array([3.0, -3.0, 3.0]))
+    demand = ROBOT.gravity() + ROBOT.J @ SCENARIO.R_e_c.T @ (40000.0 * np.array([0.03, -0.03, 0.03]))
     assert command.saturated and np.all(np.abs(demand) > ROBOT.force_max)
     assert np.allclose(command.torque, np.sign(demand) * ROBOT.force_max)
 
@@ -185,3 +185,24 @@ def test_a_move_braked_by_what_the_loop_does_not_see_goes_on_without_a_jump():
         assert np.linalg.norm(ROBOT.position(body.joint_state()[0]) - goal) < 1e-4
     finally:
         world.close()
+
+
+def test_a_sample_the_camera_cannot_have_seen_is_refused_by_either_law_wherever_the_loop_runs():
+    """The loop itself judges its samples, so the simulator's loop and the icaro_controller node refuse the same:
+    a finite sample beyond what the camera sees would drive the platform with full force."""
+    ibvs, pbvs = loop("ibvs"), loop("pbvs")
+    square = np.array([[400.0, 300.0], [600.0, 300.0], [600.0, 500.0], [400.0, 500.0]])
+    ibvs.vision(0.0, square)  # a view it can have
+    pbvs.vision(0.0, [0.01, -0.02, 0.25])
+    cam = SCENARIO.camera
+    for bad, why in ((square + [cam.width, 0.0], "outside"),
+                     (np.array([[400.0, 300.0], [400.5, 300.0], [600.0, 500.0], [400.0, 500.0]]), "within"),
+                     (np.array([[400.0, 300.0], [500.0, 300.5], [600.0, 301.0], [700.0, 301.5]]), "one line")):
+        with pytest.raises(ValueError, match=why):
+            ibvs.vision(0.1, bad)
+    for bad, why in (([0.0, 0.0, -0.25], "in front of the lens"), ([0.0, 0.0, 0.0], "in front of the lens"),
+                     ([0.5, 0.0, 0.25], "outside"), ([0.0, 0.0, 50.0], "less than a pixel")):
+        with pytest.raises(ValueError, match=why):
+            pbvs.vision(0.1, bad)
+    # what was refused was not taken: the queues hold the good samples only
+    assert len(ibvs._queue) == 1 and len(pbvs._queue) == 1

@@ -43,6 +43,18 @@ def check_image_points(points: np.ndarray, width: int, height: int, image: str =
         raise ValueError(f"two features lie within {MIN_SEPARATION_PX} px of each other in the {image}")
 
 
+MIN_SPREAD = 0.1  # the narrowest spread of a point pattern, as a share of its widest (a square seen 60 deg off: 0.5)
+
+
+def check_spread(points: np.ndarray, image: str = "image") -> None:
+    """ValueError if the (N,2) points lie on one line, or nearly: the interaction matrix of collinear points
+    loses rank, and a law would answer noise across that line with its whole gain (``image`` names it)."""
+    extent = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if extent[-1] < MIN_SPREAD * extent[0]:
+        raise ValueError(f"the features lie on one line in the {image} (spread {extent[-1] / extent[0]:.3f} of "
+                         f"their extent, at least {MIN_SPREAD}): {np.round(points, 1).tolist()}")
+
+
 class Interaction(str, Enum):
     """Where a task evaluates L, with ViSP's (vpServo) meanings.
 

@@ -23,7 +23,6 @@ from vs_common.config_files import config_dir
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.params_util import declare_params
 from vs_common.stamps import age_problem, ahead_problem, stamp_ns
-from vs_control.features import check_image_points
 from vs_control.icaro import JOINT_NAMES, read_joint_state
 from vs_control.icaro_torque_loop import TorqueLoop, move_goal
 from vs_runtime.interfaces import DiagnosticArray, JointState, PointStamped, PolygonStamped
@@ -42,7 +41,6 @@ class IcaroController(Node):
         super().__init__("icaro_controller")
         p = declare_params(self, PARAMETERS)
         self.loop = TorqueLoop.from_params(p)
-        self.circle_diameter = float(p["target.circle_diameter"])
         self.state: tuple[float, np.ndarray, np.ndarray] | None = None  # stamp s, q, q_dot
         self.counts = {"ticks": 0, "commands": 0, "vision": 0, "vision_refused": 0, "joint_states_refused": 0,
                        "move_goals_refused": 0}
@@ -99,30 +97,12 @@ class IcaroController(Node):
             self.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
             return
         try:
-            if value is not None:
-                self.check_sample(np.asarray(value, dtype=float))
-            self.loop.vision(t, value)
+            self.loop.vision(t, value)  # it refuses what the camera cannot have seen
             self.counts["vision"] += 1
         except ValueError as exc:
             self.counts["vision_refused"] += 1
             self.loop.vision(t, None)
             self.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
-
-    def check_sample(self, value: np.ndarray) -> None:
-        """ValueError unless ``value`` can be what the camera saw: the four centroids (ibvs), apart and in the
-        image; t_B (pbvs) in front of the lens, in the image and near enough for the pattern's circles to span
-        a pixel (the vision unit finds none smaller). A finite sample beyond that would drive full force."""
-        camera = self.loop.camera
-        if not np.all(np.isfinite(value)):
-            return  # the loop's own refusal
-        if self.loop.law == "ibvs":
-            if value.shape == (4, 2):
-                check_image_points(value, camera.width, camera.height)
-            return
-        if value.shape == (3,):
-            check_image_points(camera.project(value), camera.width, camera.height, "image (t_B projected)")
-            if self.circle_diameter * camera.fx / value[2] < 1.0:
-                raise ValueError(f"t_B {value.tolist()} m: the target's circles would span less than a pixel")
 
     def state_problem(self, now: float) -> str:
         """Why the joint state cannot drive the loop now ("" if it can): none, or stamped further than

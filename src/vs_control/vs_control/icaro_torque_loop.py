@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 from scipy.signal import firwin
 
 from vs_common.camera_model import PinholeCamera
+from vs_control.features import check_image_points, check_spread
 from vs_control.icaro import IcaroRobot, ImagePD, PositionPD, _positive_gains, check_rotation
 
 LAWS = ("pbvs", "ibvs")
@@ -165,17 +166,20 @@ class TorqueLoop:
         max_age: s; a sample older than this (by its stamp) no longer drives the robot.
         delay: s from a sample's stamp to the step that takes it.
         move: the move mode's PD (None: servoing only; ``set_move`` then refuses).
+        circle_diameter: the target's circles (m), for PBVS: a t_B so far off that they would span less than a
+            pixel is no view the vision unit has (None: that is not checked).
     """
 
     def __init__(self, robot: IcaroRobot, law: str, controller: PositionPD | ImagePD, fir: FirFilter,
                  camera: PinholeCamera, max_age: float, delay: float = 0.0,
-                 move: CartesianMove | None = None) -> None:
+                 move: CartesianMove | None = None, circle_diameter: float | None = None) -> None:
         if law not in LAWS:
             raise ValueError(f"the law must be one of {LAWS}, got {law!r}")
         if not (max_age > 0 and np.isfinite(max_age)) or not (delay >= 0 and np.isfinite(delay)):
             raise ValueError(f"need max_age > 0 and delay >= 0 (s), got {max_age} and {delay}")
         self.robot, self.law, self.controller, self.fir, self.camera = robot, law, controller, fir, camera
         self.max_age, self.delay = float(max_age), float(delay)
+        self.circle_diameter = circle_diameter
         self.size = 3 if law == "pbvs" else 8
         self._queue: deque[tuple[float, np.ndarray | None]] = deque()
         self._measurement: np.ndarray | None = None
@@ -198,18 +202,36 @@ class TorqueLoop:
         return cls(robot, law, make_law(p, robot, law, s_d, z_d),
                    FirFilter(int(p["control.fir.taps"]), float(p["control.fir.cutoff"]), float(p["camera.rate"])),
                    camera, float(p["vision.max_age"]), float(p["vision.delay"]),
-                   CartesianMove(robot, p["move.kp"], p["move.kd"], float(p["move.speed"])))
+                   CartesianMove(robot, p["move.kp"], p["move.kd"], float(p["move.speed"])),
+                   float(p["target.circle_diameter"]))
 
     def vision(self, stamp: float, value: ArrayLike | None) -> None:
         """A sample stamped ``stamp`` (s): t_B (pbvs) or 4 centroids in pixels (ibvs); None: the pattern is
-        lost. Raises ValueError (and takes nothing) for a value of the wrong size or not finite."""
+        lost. Raises ValueError (and takes nothing) for a value that cannot be what the camera saw: the wrong
+        size, not finite, centroids outside the image, on one another or on one line; a t_B not in front of
+        the lens, projected outside the image, or so far that the circles would span less than a pixel. A
+        finite sample beyond those would drive the platform with full force."""
         if value is not None:
             value = np.asarray(value, dtype=float).ravel()
             if value.size != self.size or not np.all(np.isfinite(value)):
                 raise ValueError(f"{self.law} takes {self.size} finite values, got {np.round(value, 4).tolist()}")
+            self._check_view(value)
             if self.law == "ibvs":
                 value = self.camera.normalize(value.reshape(-1, 2)).ravel()
         self._queue.append((float(stamp), value))
+
+    def _check_view(self, value: np.ndarray) -> None:
+        camera = self.camera
+        if self.law == "ibvs":
+            points = value.reshape(-1, 2)
+            check_image_points(points, camera.width, camera.height)
+            check_spread(points)
+            return
+        if not value[2] > 0:
+            raise ValueError(f"t_B {value.tolist()} m is not in front of the lens")
+        check_image_points(camera.project(value), camera.width, camera.height, "image (t_B projected)")
+        if self.circle_diameter is not None and self.circle_diameter * camera.fx / value[2] < 1.0:
+            raise ValueError(f"t_B {value.tolist()} m: the target's circles would span less than a pixel")
 
     @property
     def stamp(self) -> float | None:

@@ -114,6 +114,9 @@ def _node_being_built(exc: BaseException) -> Node | None:
     return None
 
 
+CLEANUP_REPORT_S = 4.0  # s of a node's clean-up after which its threads' stacks are printed
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """init, build the node, spin until Ctrl-C / SIGTERM / shutdown, clean up. Returns an exit code.
 
@@ -185,9 +188,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         # one Ctrl-C stops the node; a second one must not interrupt its clean-up (a recorder closing its bag)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        # a clean-up that hangs (seen once under load: a controller outlived SIGINT and SIGTERM until the
+        # launcher's SIGKILL) says where, while it still can
+        faulthandler.dump_traceback_later(CLEANUP_REPORT_S)
         if node is not None:
             node.destroy_node()
         try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return 0
 
 
