@@ -1281,6 +1281,68 @@ def test_sim_marco_under_fuzz(fuzz):
     f.alive()
 
 
+@pytest.mark.parametrize("law", ["ibvs", "pbvs"])
+def test_sim_icaro_under_fuzz(fuzz, law):
+    """The simulated I.Ca.Ro. with its torque loop in the simulator (the default design): hostile vision samples,
+    stamped on the simulated clock or not, never move the platform (it stays braked, as before any sample), nor
+    crash the simulator, and a good sample after them servoes it."""
+    from vs_control.icaro_controller_node import PARAMETERS
+    from vs_runtime.interfaces import Clock, JointState, PointStamped, PolygonStamped
+    from vs_runtime.ros import QoSProfile, ReliabilityPolicy, Time
+
+    # free running (icaro_sim.yaml's lockstep waits for a camera reader, and for cvs's answers)
+    f = fuzz("vs_sim", "sim", "scene:=icaro", f"control.law:={law}", 'lockstep.topics:=[""]')
+    feat_pub, point_pub = f.publisher(PolygonStamped, "features"), f.publisher(PointStamped, "target/point")
+    states = f.listen(JointState, "sim/joint_states")
+    clock = f.listen(Clock, "/clock", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    f.connected(timeout=60.0, publishes=[feat_pub] + ([point_pub] if law == "pbvs" else []), hears=[])
+    f.spin_until(lambda: states and clock, 30.0, "sim/joint_states and /clock")
+    q0 = np.array(states[-1][0].position)
+
+    def sim_ns() -> int:  # the loop's time base: a wall-clock stamp is far in its future
+        return clock[-1][0].clock.sec * S + clock[-1][0].clock.nanosec
+
+    def sim_now():  # a stamp of its own: the cases change theirs
+        return Time(nanoseconds=sim_ns()).to_msg()
+
+    s_d = np.asarray(PARAMETERS["control.ibvs.s_d"], float).reshape(4, 2)
+
+    def features():  # the taught view a few pixels off
+        return _polygon(s_d + [[3.0, -2.0]] * 4, sim_now())
+
+    def point():  # t_B 2 mm off t_d
+        return _point(np.asarray(PARAMETERS["control.t_d"]) + [0.002, -0.001, 0.0], sim_now(), "camera_optical_frame")
+
+    lost = [c for c in fm.polygons(features, f.rng) if len(c[2].polygon.points) != 4]
+    if law == "ibvs":
+        cases = [(feat_pub, list(fm.bad_floats(features, f.rng, skip=lambda p: p[-1] == "z"))
+                  + list(fm.with_stamps(features, sim_ns)) + list(fm.with_stamps(features, lambda: f.now().nanoseconds))
+                  + list(fm.polygons(features, f.rng)))]
+        good_pub, good = feat_pub, features
+    else:
+        cases = [(point_pub, list(fm.bad_floats(point, f.rng)) + list(fm.with_stamps(point, sim_ns))
+                  + list(fm.with_stamps(point, lambda: f.now().nanoseconds))), (feat_pub, lost)]
+        good_pub, good = point_pub, point
+    # held: no force on any carriage (the loop brakes), and the brakes keep it where it was (they let it creep
+    # by micrometres under its weight)
+    def held(m) -> bool:
+        return not np.any(m.effort) and np.abs(np.array(m.position) - q0).max() < 1e-4
+
+    _sim_under_fuzz(f, {"sim/joint_states": held}, cases)
+    # each resend stamped afresh on the simulated clock: one that a loaded machine delays past max_age stays stale
+    f.good_fresh(good_pub, good, lambda _: lambda: None if held(states[-1][0]) else True,
+                 f"a good {law} sample after the hostile ones", timeout=20.0, resend=0.2)
+    # and it keeps servoing on fresh samples: none of the hostile ones holds the later ones back (a stamp
+    # far ahead of the simulated clock, taken, would: samples are taken in their order)
+    f.stream(lambda: good_pub.publish(good()), 0.02)
+    start = sim_ns()
+    f.spin_until(lambda: sim_ns() > start + S, 30.0, "a simulated second of servoing")
+    late = [m for m, _ in states if m.header.stamp.sec * S + m.header.stamp.nanosec > start + S // 2]
+    assert late and all(np.any(m.effort) for m in late), \
+        f"the loop stopped servoing on fresh samples: {[list(m.effort) for m in late][:5]}"
+    f.alive()
+
+
 def test_sim_nxc100_under_fuzz(fuzz):
     """The simulated HP3JC: hostile point-to-point moves never move it, nor crash the simulator."""
     from vs_runtime.interfaces import JointState

@@ -204,5 +204,23 @@ def test_a_sample_the_camera_cannot_have_seen_is_refused_by_either_law_wherever_
                      ([0.5, 0.0, 0.25], "outside"), ([0.0, 0.0, 50.0], "less than a pixel")):
         with pytest.raises(ValueError, match=why):
             pbvs.vision(0.1, bad)
-    # what was refused was not taken: the queues hold the good samples only
-    assert len(ibvs._queue) == 1 and len(pbvs._queue) == 1
+    # each refused one is the pattern lost at its stamp (no view the loop can trust: it holds), after the good one
+    assert [v is None for _, v in ibvs._queue] == [False, True, True, True]
+    assert [v is None for _, v in pbvs._queue] == [False, True, True, True, True]
+    held = pbvs.step(0.2, SCENARIO.q0, np.zeros(3))
+    assert held.brakes and held.reason == LOST
+
+
+def test_a_stamp_far_ahead_of_the_clock_is_refused_and_taken_for_nothing():
+    """Samples are taken in their order: one stamped ahead would hold back every later one until its time (a
+    wall-clock stamp on simulated time: for ever)."""
+    tl = loop("pbvs", delay=0.0)
+    t_d = np.asarray(SCENARIO.params["control.t_d"])
+    with pytest.raises(ValueError, match="in the future"):
+        tl.vision(1.8e9, t_d, now=2.0)
+    with pytest.raises(ValueError, match="in the future"):
+        tl.vision(2.2, None, now=2.0)  # a loss too: it would block as well
+    assert not tl._queue
+    tl.vision(2.05, t_d + [0.0, 0.0, 0.01], now=2.0)  # within max_age ahead: taken when its time comes
+    assert tl.step(2.04, SCENARIO.q0, np.zeros(3)).reason == NO_SAMPLE
+    assert tl.step(2.05, SCENARIO.q0, np.zeros(3)).reason == ""

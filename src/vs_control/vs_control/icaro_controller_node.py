@@ -22,7 +22,7 @@ import numpy as np
 from vs_common.config_files import config_dir
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.params_util import declare_params
-from vs_common.stamps import age_problem, ahead_problem, stamp_ns
+from vs_common.stamps import age_problem, stamp_ns
 from vs_control.icaro import JOINT_NAMES, read_joint_state
 from vs_control.icaro_torque_loop import TorqueLoop, move_goal
 from vs_runtime.interfaces import DiagnosticArray, JointState, PointStamped, PolygonStamped
@@ -86,22 +86,11 @@ class IcaroController(Node):
 
     def take(self, stamp, value) -> None:
         try:
-            ns = stamp_ns(stamp)
-            problem = ahead_problem(ns, self.get_clock().now().nanoseconds, int(self.loop.max_age * 1e9),
-                                    "the sample is")
-            if problem:
-                raise ValueError(problem)
-            t = ns * 1e-9
-        except (ValueError, TypeError) as exc:  # no time to file it under, not even as a loss
-            self.counts["vision_refused"] += 1
-            self.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
-            return
-        try:
-            self.loop.vision(t, value)  # it refuses what the camera cannot have seen
+            # the loop refuses what the camera cannot have seen, and a stamp too far ahead of this clock
+            self.loop.vision(stamp_ns(stamp) * 1e-9, value, now=self.get_clock().now().nanoseconds * 1e-9)
             self.counts["vision"] += 1
-        except ValueError as exc:
+        except (ValueError, TypeError) as exc:
             self.counts["vision_refused"] += 1
-            self.loop.vision(t, None)
             self.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
 
     def state_problem(self, now: float) -> str:

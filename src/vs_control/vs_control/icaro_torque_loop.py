@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 from scipy.signal import firwin
 
 from vs_common.camera_model import PinholeCamera
+from vs_common.stamps import ahead_problem
 from vs_control.features import check_image_points, check_spread
 from vs_control.icaro import IcaroRobot, ImagePD, PositionPD, _positive_gains, check_rotation
 
@@ -205,20 +206,36 @@ class TorqueLoop:
                    CartesianMove(robot, p["move.kp"], p["move.kd"], float(p["move.speed"])),
                    float(p["target.circle_diameter"]))
 
-    def vision(self, stamp: float, value: ArrayLike | None) -> None:
+    def vision(self, stamp: float, value: ArrayLike | None, now: float | None = None) -> None:
         """A sample stamped ``stamp`` (s): t_B (pbvs) or 4 centroids in pixels (ibvs); None: the pattern is
-        lost. Raises ValueError (and takes nothing) for a value that cannot be what the camera saw: the wrong
+        lost. ``now``: the caller's clock (s), the loop's time base.
+
+        Raises ValueError, taking nothing, for a stamp further than ``max_age`` ahead of ``now``: samples are
+        taken in their order, each once its time comes, so it would hold back every later one until then (a
+        wall-clock stamp on a simulated clock: for ever). Raises ValueError, taking the pattern as lost at that
+        stamp (no view it can trust: it holds), for a value that cannot be what the camera saw: the wrong
         size, not finite, centroids outside the image, on one another or on one line; a t_B not in front of
         the lens, projected outside the image, or so far that the circles would span less than a pixel. A
         finite sample beyond those would drive the platform with full force."""
+        stamp = float(stamp)
+        if now is not None:
+            problem = ahead_problem(int(round(stamp * 1e9)), int(round(now * 1e9)), int(round(self.max_age * 1e9)),
+                                    "the vision sample is")
+            if problem:
+                raise ValueError(problem)
         if value is not None:
-            value = np.asarray(value, dtype=float).ravel()
-            if value.size != self.size or not np.all(np.isfinite(value)):
-                raise ValueError(f"{self.law} takes {self.size} finite values, got {np.round(value, 4).tolist()}")
-            self._check_view(value)
+            try:
+                value = np.asarray(value, dtype=float).ravel()
+                if value.size != self.size or not np.all(np.isfinite(value)):
+                    raise ValueError(f"{self.law} takes {self.size} finite values, got "
+                                     f"{np.round(value, 4).tolist()}")
+                self._check_view(value)
+            except ValueError:
+                self._queue.append((stamp, None))
+                raise
             if self.law == "ibvs":
                 value = self.camera.normalize(value.reshape(-1, 2)).ravel()
-        self._queue.append((float(stamp), value))
+        self._queue.append((stamp, value))
 
     def _check_view(self, value: np.ndarray) -> None:
         camera = self.camera

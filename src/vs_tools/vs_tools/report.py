@@ -41,6 +41,14 @@ def save_figure(fig, path: Path, dpi: float, **savefig_kwargs) -> None:
     fig.savefig(path, dpi=dpi, metadata={SMALLEST_TEXT_KEY: f"{min(sizes):g}"}, **savefig_kwargs)
 
 
+def keep_figure(figures: list[tuple[str, str]], fig, out: Path, name: str, caption: str, dpi: float = 110) -> None:
+    """Save ``fig`` as ``out/name`` (:func:`save_figure`, cropped to what it draws), close it, and list it with its
+    caption in ``figures``, the report page's order."""
+    save_figure(fig, out / name, dpi, bbox_inches="tight")
+    _plt().close(fig)
+    figures.append((name, caption))
+
+
 def convergence_time(log: ServoLog | StereoServoLog, threshold_px: float = 1.0) -> float | None:
     """First time after which every point stays within ``threshold_px`` of s*, seconds from the first frame
     (None if the last frame is outside)."""
@@ -70,9 +78,8 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
     ax.set_aspect("equal")
     ax.set(xlabel="u (px)", ylabel="v (px)", title="Image-space trajectory of the points (seed Fig. 5)")
     ax.legend(fontsize=8)
-    figures.append(("fig5_image_trajectory.png", "Image-space trajectories: circles are the start, crosses s*."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "fig5_image_trajectory.png",
+                "Image-space trajectories: circles are the start, crosses s*.")
 
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     if len(log.base_xyz):
@@ -85,9 +92,8 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
     ax.set(xlabel="x (m)", ylabel="y (m)", title="Workspace trajectory, ground truth (seed Fig. 6)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    figures.append(("fig6_workspace_trajectory.png", "Base and camera positions in the world (from /tf)."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "fig6_workspace_trajectory.png",
+                "Base and camera positions in the world (from /tf).")
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True)
     a1.plot(log.cmd_t - t0, log.cmd[:, 0], label="v (m/s)")
@@ -99,9 +105,8 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
     for a in (a1, a2):
         a.legend(fontsize=8)
         a.grid(alpha=0.3)
-    figures.append(("fig7_velocities.png", "Commands to the base (cmd_vel) and to the neck (pan_tilt/cmd)."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "fig7_velocities.png",
+                "Commands to the base (cmd_vel) and to the neck (pan_tilt/cmd).")
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True)
     err = log.features - log.desired[None]
@@ -114,10 +119,9 @@ def marco_figures(log: ServoLog, out: Path, image_size: tuple[int, int] | None =
     a2.set(xlabel="time (s)", ylabel="||s - s*|| (px)")
     for a in (a1, a2):
         a.grid(alpha=0.3, which="both")
-    figures.append(("fig8_feature_errors.png", "Errors of each coordinate, and the norm on a log scale: "
-                                               "a straight line is an exponential decay."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "fig8_feature_errors.png",
+                "Errors of each coordinate, and the norm on a log scale: "
+                "a straight line is an exponential decay.")
     return figures
 
 
@@ -222,9 +226,9 @@ def nxc100_figures(log: Nxc100Log, reach: np.ndarray, out: Path) -> list[tuple[s
         ax.grid(alpha=0.3)
     a1.legend(fontsize=8)
     fig.suptitle("Paths of the ball and the end effector, base frame")
-    figures.append(("nxc100_paths.png", "Ball and end-effector paths from above (x-y) and from the side (x-z)."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "nxc100_paths.png",
+                "Ball and end-effector paths from above (x-y) and from the side (x-z).")
+
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.2), sharex=True)
     a1.plot(log.t - t0, 1000 * reach, "k-", lw=1)
     a1.set(ylabel="reach error (mm)", title="Distance of the tool from its goal beside the ball")
@@ -240,10 +244,9 @@ def nxc100_figures(log: Nxc100Log, reach: np.ndarray, out: Path) -> list[tuple[s
     a2.yaxis.set_major_locator(MaxNLocator(integer=True))
     for a in (a1, a2):
         a.grid(alpha=0.3)
-    figures.append(("nxc100_reach_queue.png", "Reach error against time, and the length of the pruned goal "
-                                                   "queue: its mean and its largest value in each bin."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "nxc100_reach_queue.png",
+                "Reach error against time, and the length of the pruned goal "
+                "queue: its mean and its largest value in each bin.")
     return figures
 
 

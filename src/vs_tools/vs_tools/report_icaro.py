@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vs_tools.bag_analysis import read_topic, stamp_ns
-from vs_tools.report import _plt, save_figure, write_html
+from vs_tools.report import _plt, keep_figure, write_html
 
 NS = "/icaro"
 TOPICS = [f"{NS}/{t}" for t in ("features", "target/point", "sim/joint_states", "ground_truth/part", "task/phase",
@@ -113,10 +113,9 @@ def icaro_figures(log: IcaroLog, out: Path) -> list[tuple[str, str]]:
            xlabel="u (px)", ylabel="v (px)", title=f"{log.law.upper()}: image trajectories of the four circles")
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
-    figures.append(("icaro_image_trajectory.png", "The four centroids from the start (circles) to the grasp; dots: "
-                                                  "after the gripper closed (the part moves with the camera)."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "icaro_image_trajectory.png",
+                "The four centroids from the start (circles) to the grasp; dots: "
+                "after the gripper closed (the part moves with the camera).")
 
     fig = plt.figure(figsize=(11, 4.8))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
@@ -134,10 +133,9 @@ def icaro_figures(log: IcaroLog, out: Path) -> list[tuple[str, str]]:
     ax.set(xlabel="t (s)", ylabel="mm", title="platform position against time")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    figures.append(("icaro_cartesian.png", "The platform (from its carriages) and the part (the simulator's truth), "
-                                           "fixed frame with F_e's axes; dotted lines: phase starts."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "icaro_cartesian.png",
+                "The platform (from its carriages) and the part (the simulator's truth), "
+                "fixed frame with F_e's axes; dotted lines: phase starts.")
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for k in range(3):
@@ -146,9 +144,8 @@ def icaro_figures(log: IcaroLog, out: Path) -> list[tuple[str, str]]:
     ax.set(xlabel="t (s)", ylabel="N", title="forces per carriage (gravity load included)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    figures.append(("icaro_forces.png", "The forces applied to the carriages, sampled at the camera's frames."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "icaro_forces.png",
+                "The forces applied to the carriages, sampled at the camera's frames.")
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     if len(log.point_t):
@@ -166,10 +163,9 @@ def icaro_figures(log: IcaroLog, out: Path) -> list[tuple[str, str]]:
         _mark_phases(a, log.phases, t0, labels=a is a1)
         a.legend(fontsize=7, ncol=4)
         a.grid(alpha=0.3, which="both")
-    figures.append(("icaro_errors.png", "The P4P error t_B - t_d and each centroid's distance from s_d, against "
-                                        "time; after the close they measure the part in the gripper."))
-    save_figure(fig, out / figures[-1][0], 110, bbox_inches="tight")
-    plt.close(fig)
+    keep_figure(figures, fig, out, "icaro_errors.png",
+                "The P4P error t_B - t_d and each centroid's distance from s_d, against "
+                "time; after the close they measure the part in the gripper.")
     return figures
 
 

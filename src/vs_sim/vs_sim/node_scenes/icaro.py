@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from vs_common.e_stop import subscribe_e_stop
+from vs_common.stamps import stamp_ns
 from vs_common.tf import GROUND_TRUTH_PREFIX
 from vs_common.transforms import transform_stamped_msg
 from vs_control.icaro import JOINT_NAMES
@@ -42,11 +43,8 @@ FEATURES_ANSWER = "features:geometry_msgs/msg/PolygonStamped"
 POINT_ANSWER = "target/point:geometry_msgs/msg/PointStamped"
 
 
-def _seconds(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 def _stamp_ns(stamp) -> int:
+    """The frame a message answers (a malformed stamp answers none)."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
@@ -180,7 +178,7 @@ class IcaroNodeScene(SimScene):
         self.e_stop_watch.start.commanded()  # the graph is discovered: the e-stop's wait may run out
         points = [(pt.x, pt.y) for pt in msg.polygon.points]
         if len(points) != 4:
-            loop.vision(_seconds(stamp), None)
+            self._take_vision(stamp, None)
             if loop.law == "pbvs":
                 # p4p_pose says nothing to a lost pattern: the frame is answered all the same
                 self.node.answered(POINT_ANSWER, _stamp_ns(stamp))
@@ -193,14 +191,15 @@ class IcaroNodeScene(SimScene):
         self.node.answered(POINT_ANSWER, _stamp_ns(msg.header.stamp))
 
     def _take_vision(self, stamp, value) -> None:
+        """Into the loop, on simulated time: it refuses what the camera cannot have seen (holding, as on a lost
+        pattern), and a stamp too far ahead of the simulated clock (a wall-clock one: it would wait for ever)."""
         try:
-            self.cell.loop.vision(_seconds(stamp), value)
-        except ValueError as exc:
+            self.cell.loop.vision(stamp_ns(stamp) * 1e-9, value, now=self.node.step_count * self.p["time_step"])
+        except (ValueError, TypeError) as exc:
             self.refused += 1
-            self.cell.loop.vision(_seconds(stamp), None)  # no view of the target it can trust: hold
             self.node.get_logger().error(f"vision sample refused: {exc}", throttle_duration_sec=1.0)
             return
-        self.commands += 1
+        self.commands += value is not None
 
     def _on_joint_effort(self, msg: JointState) -> None:
         try:
