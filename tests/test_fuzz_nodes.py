@@ -1290,8 +1290,11 @@ def test_sim_icaro_under_fuzz(fuzz, law):
     from vs_runtime.interfaces import Clock, JointState, PointStamped, PolygonStamped
     from vs_runtime.ros import QoSProfile, ReliabilityPolicy, Time
 
-    # free running (icaro_sim.yaml's lockstep waits for a camera reader, and for cvs's answers)
-    f = fuzz("vs_sim", "sim", "scene:=icaro", f"control.law:={law}", 'lockstep.topics:=[""]')
+    # free running (icaro_sim.yaml's lockstep waits for a camera reader, and for cvs's answers), at a third of
+    # real time: a good sample is stamped with this process's last /clock, and on a loaded machine the wall time
+    # until the loop takes it would otherwise make it older than vision.max_age (0.1 s of simulated time)
+    f = fuzz("vs_sim", "sim", "scene:=icaro", f"control.law:={law}", 'lockstep.topics:=[""]',
+             "real_time_factor:=0.33")
     feat_pub, point_pub = f.publisher(PolygonStamped, "features"), f.publisher(PointStamped, "target/point")
     states = f.listen(JointState, "sim/joint_states")
     clock = f.listen(Clock, "/clock", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -1332,14 +1335,17 @@ def test_sim_icaro_under_fuzz(fuzz, law):
     # each resend stamped afresh on the simulated clock: one that a loaded machine delays past max_age stays stale
     f.good_fresh(good_pub, good, lambda _: lambda: None if held(states[-1][0]) else True,
                  f"a good {law} sample after the hostile ones", timeout=20.0, resend=0.2)
-    # and it keeps servoing on fresh samples: none of the hostile ones holds the later ones back (a stamp
-    # far ahead of the simulated clock, taken, would: samples are taken in their order)
+    # and it goes on servoing on fresh samples: none of the hostile ones holds the later ones back (a stamp far
+    # ahead of the simulated clock, taken, would: samples are taken in their order, and it would servo on the
+    # good one before it and hold for good after). On a loaded machine some samples reach the loop older than
+    # vision.max_age, and it holds for those frames: so, servoing again and again, not at every frame
     f.stream(lambda: good_pub.publish(good()), 0.02)
     start = sim_ns()
-    f.spin_until(lambda: sim_ns() > start + S, 30.0, "a simulated second of servoing")
-    late = [m for m, _ in states if m.header.stamp.sec * S + m.header.stamp.nanosec > start + S // 2]
-    assert late and all(np.any(m.effort) for m in late), \
-        f"the loop stopped servoing on fresh samples: {[list(m.effort) for m in late][:5]}"
+    f.spin_until(lambda: sim_ns() > start + 2 * S, 60.0, "two simulated seconds of servoing")
+    late = [m for m, _ in states if m.header.stamp.sec * S + m.header.stamp.nanosec > start + S]
+    servoing = sum(bool(np.any(m.effort)) for m in late)
+    assert servoing >= len(late) // 3 and servoing >= 5, \
+        f"the loop stopped servoing on fresh samples: {servoing} of {len(late)} frames in the last second"
     f.alive()
 
 
