@@ -5,6 +5,7 @@ import fcntl
 import itertools
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -22,8 +23,12 @@ LAUNCH_FILES = ROOT / "config" / "launch"
 # checkouts, CI beside a developer) would still meet on a domain now and then, and a second /clock or
 # a second MARCO graph there derails a servo run: each domain handed out is also locked (flock on a
 # file in the temp directory) for the rest of this process, and a domain another run holds is skipped.
-_START = random.randrange(131)
-_DOMAINS = itertools.cycle([100 + (_START + i) % 131 for i in range(131)])
+# Every id but 0 (the default, a developer's own graph) up to 232, the last whose ports fit below 65536: with
+# pytest-xdist each worker holds its own share, and 131 ids (100-230) left each of two workers 65, fewer than
+# a run takes, so late tests met an earlier test's graph again (a /clock at 30 s before their own sim started)
+_IDS = [d for d in range(1, 233) if str(d) != os.environ.get("ROS_DOMAIN_ID")]
+_START = random.randrange(len(_IDS))
+_DOMAINS = itertools.cycle([_IDS[(_START + i) % len(_IDS)] for i in range(len(_IDS))])
 _LOCKS: dict[int, object] = {}
 _LOCK_DIR = Path(tempfile.gettempdir()) / "vs_test_domains"
 
@@ -43,13 +48,13 @@ def _claim(domain: int) -> bool:
 
 
 def fresh_domain() -> int:
-    """A ROS domain id no other test of this run has had (until 131 have been handed out) and no other
-    test run on this machine holds."""
-    for _ in range(131):
+    """A ROS domain id no other test of this run has had (until all of them have been handed out) and no
+    other test run on this machine, nor another worker of this one, holds."""
+    for _ in range(len(_IDS)):
         domain = next(_DOMAINS)
         if _claim(domain):
             return domain
-    raise RuntimeError("every ROS domain 100-230 is held by other test runs on this machine")
+    raise RuntimeError("every ROS domain 1-232 is held by other test runs on this machine")
 
 
 def private_env(**extra: str) -> dict[str, str]:
@@ -191,6 +196,24 @@ def end_process(proc: subprocess.Popen) -> None:
         proc.wait()
     if SHM_DIR.is_dir():
         remove_zombies()
+
+
+def end_launch(proc: subprocess.Popen, watch: "OutputWatcher", timeout: float = 30.0) -> None:
+    """Stop a ``vs launch`` process as Ctrl-C does, and make sure that none of its nodes outlives it. Each node
+    runs in a session of its own, so killing the launcher alone leaves them running: a blobs graph so left ran
+    for 100 minutes, loading every later run, and a later test given its domain heard its /clock at 6000 s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    for pid in re.findall(r"\] started .*, pid (\d+)", watch.text()):
+        try:
+            os.killpg(int(pid), signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass  # gone, as it should be
 
 
 def close_hand_and_process(hand, proc: subprocess.Popen) -> None:

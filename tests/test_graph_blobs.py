@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from graph_helpers import LAUNCH_FILES, OutputWatcher, private_env, vs_command
+from graph_helpers import LAUNCH_FILES, OutputWatcher, end_launch, private_env, vs_command
 
 pytestmark = pytest.mark.graph
 
@@ -64,9 +64,7 @@ def test_killing_the_detector_stops_the_graph_and_reports_it():
         os.kill(pid, signal.SIGKILL)
         code = proc.wait(timeout=20)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        end_launch(proc, watch)
     text = watch.text()
     assert code != 0, text
     assert "marco/blob_detector was killed by SIGKILL" in text, text

@@ -314,7 +314,7 @@ def test_a_nodes_own_parameters_in_the_launch_file_win_over_its_parameter_files_
     import subprocess
     import time
 
-    from graph_helpers import OutputWatcher, private_env, vs_command
+    from graph_helpers import OutputWatcher, end_launch, private_env, vs_command
 
     (tmp_path / "common.yaml").write_text("/**:\n  ros__parameters:\n    blobs.min_area: 11.0\n"
                                           "/**/blob_detector:\n  ros__parameters:\n    blobs.threshold: 100\n")
@@ -337,5 +337,4 @@ def test_a_nodes_own_parameters_in_the_launch_file_win_over_its_parameter_files_
                     values[name] = out.stdout.strip()
         assert values == {"blobs.threshold": "77", "blobs.min_area": "11.0"}, watch.text()
     finally:
-        proc.terminate()
-        proc.wait(20)
+        end_launch(proc, watch)
