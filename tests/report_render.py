@@ -5,7 +5,7 @@ untouched) with a script that measures the laid-out page once everything has loa
 measurements back in the serialised DOM. No WebSocket, no new Python package.
 
 The legibility rule: a figure's smallest text, as displayed, is at least ``MIN_TEXT_PX`` CSS pixels. A PNG
-saved by ``vs_tools.report.save_figure`` carries its dpi and its smallest font size (pt); that text is
+saved by ``vs_tools.report_page.save_figure`` carries its dpi and its smallest font size (pt); that text is
 ``pt * dpi / 72`` pixels in the image and ``displayed width / natural width`` times that on the page.
 9 px (6.75 pt at CSS's 96 px per inch) is the smallest size print uses for footnotes and axis labels: below
 it a sans-serif's x-height is under 5 px and 3/8, 6/9 and 1/7 blur into each other on a laptop screen.
@@ -94,7 +94,7 @@ def figure_text_px(png: Path) -> float:
     """Pixels of the figure's smallest text in its PNG: the size and dpi that save_figure wrote in it."""
     from PIL import Image
 
-    from vs_tools.report import SMALLEST_TEXT_KEY
+    from vs_tools.report_page import SMALLEST_TEXT_KEY
 
     with Image.open(png) as im:
         info = dict(im.info)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from report_render import LAPTOP_VIEWPORT, check_report, chromium, render
-from vs_tools import report
+from vs_tools import report, report_page
 from vs_tools.bag_analysis import Nxc100Log, ServoLog
 
 needs_chromium = pytest.mark.skipif(chromium() is None, reason="chromium is not installed (apt-get install chromium)")
@@ -56,7 +56,7 @@ def _stereo_page(out: Path) -> Path:
     positions = np.column_stack((0.5 + 0.01 * np.sin(np.pi * s), 0.1 + 0.2 * s, 0.4 - 0.2 * s))
     name = "stereo_ibvs.png"
     report.stereo_figure(t, measurements, desired, t, screws, positions, (640, 480), "points_3d features", out / name)
-    return report.write_html(out, "Stereo IBVS (points_3d features)", [("features", "points_3d")],
+    return report_page.write_html(out, "Stereo IBVS (points_3d features)", [("features", "points_3d")],
                              [(name, "Seed Figs. 2-4 for this run.")], Path("bag"))
 
 
@@ -64,10 +64,10 @@ def _stereo_page(out: Path) -> Path:
 def pages(tmp_path_factory) -> dict[str, Path]:
     out = {name: tmp_path_factory.mktemp(name) for name in ("marco", "nxc100", "stereo")}
     log = _marco_log()
-    marco = report.write_html(out["marco"], "MARCO", report.marco_summary(log),
+    marco = report_page.write_html(out["marco"], "MARCO", report.marco_summary(log),
                               report.marco_figures(log, out["marco"], (768, 576)), Path("bag"))
     nxc, reach = _nxc100_log()
-    nxc100 = report.write_html(out["nxc100"], "NXC-100", report.nxc100_summary(nxc, reach),
+    nxc100 = report_page.write_html(out["nxc100"], "NXC-100", report.nxc100_summary(nxc, reach),
                                report.nxc100_figures(nxc, reach, out["nxc100"]), Path("bag"))
     return {"marco": marco, "nxc100": nxc100, "stereo": _stereo_page(out["stereo"])}
 
@@ -105,7 +105,7 @@ def test_the_stereo_path_has_one_scale_on_its_axes_and_tick_labels_apart(tmp_pat
         figures.append(fig)
         save_figure(fig, path, dpi, **kwargs)
 
-    save_figure = report.save_figure
+    save_figure = report_page.save_figure
     monkeypatch.setattr(report, "save_figure", keep)
     _stereo_page(tmp_path)
     fig = figures[0]

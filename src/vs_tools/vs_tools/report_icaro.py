@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vs_tools.bag_analysis import read_topic, stamp_ns
-from vs_tools.report import _plt, keep_figure, write_html
+from vs_tools.report_page import pyplot, keep_figure, write_html
 
 NS = "/icaro"
 TOPICS = [f"{NS}/{t}" for t in ("features", "target/point", "sim/joint_states", "ground_truth/part", "task/phase",
@@ -95,7 +95,7 @@ def icaro_figures(log: IcaroLog, out: Path) -> list[tuple[str, str]]:
     scenario = IcaroScenario.load()
     s_d = np.asarray(scenario.params["control.ibvs.s_d"], float).reshape(-1, 2)
     t_d = np.asarray(scenario.params["control.t_d"], float)
-    plt = _plt()
+    plt = pyplot()
     t0 = log.joint_t[0]
     starts = phase_times(log.phases)
     t_close = starts.get("close", np.inf)
