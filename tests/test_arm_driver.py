@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from fake_logger import Log
 from graph_helpers import private_env, spin_for, spin_until, vs_command
 from vs_control.hp3jc import Hp3jc
 from vs_control.pa10 import Pa10
@@ -20,19 +21,6 @@ S = 1_000_000_000  # ns per s
 
 
 # --------------------------------------------------------------------------- CommandGuard alone
-
-
-class Log:
-    """Logger-like: keeps (level, message) of every line the guard asks for."""
-
-    def __init__(self) -> None:
-        self.lines: list[tuple[str, str]] = []
-
-    def error(self, message: str, **_kw) -> None:
-        self.lines.append(("error", message))
-
-    def warning(self, message: str, **_kw) -> None:
-        self.lines.append(("warning", message))
 
 
 def make_guard(watchdog: float = 0.5, max_age: float = 0.3) -> tuple[CommandGuard, Log]:

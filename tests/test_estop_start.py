@@ -12,6 +12,7 @@ import time
 
 import pytest
 
+from fake_logger import Log
 from graph_helpers import OutputWatcher, vs_command
 from vs_drivers.command_guard import CommandGuard, EStopStart
 
@@ -21,17 +22,6 @@ RESTARTS = {"rclpy": 4, "dds": 4}  # driver starts; before the fix 5 of 6 moved 
 
 
 # --------------------------------------------------------------------------- the rule alone
-
-
-class Log:
-    def __init__(self) -> None:
-        self.lines: list[tuple[str, str]] = []
-
-    def error(self, text: str, **_) -> None:
-        self.lines.append(("error", text))
-
-    def warning(self, text: str, **_) -> None:
-        self.lines.append(("warning", text))
 
 
 class Clock:

@@ -10,6 +10,7 @@ import inspect
 
 import pytest
 
+from fake_logger import Log
 from vs_drivers import arm_driver_node, icaro_driver_node, nxc100_backends, pioneer_backend, pioneer_hardware
 from vs_drivers.command_guard import CommandGuard, stop_on_exit
 from vs_drivers.guarded_driver import GuardedDriver
@@ -61,20 +62,6 @@ def test_the_old_interface_classes_are_gone():
 
 
 # --------------------------------------------------------------------------- the contract at work
-
-
-class Log:
-    def __init__(self) -> None:
-        self.lines: list[tuple[str, str]] = []
-
-    def error(self, text: str, **_) -> None:
-        self.lines.append(("error", text))
-
-    def warning(self, text: str, **_) -> None:
-        self.lines.append(("warning", text))
-
-    def info(self, text: str, **_) -> None:
-        self.lines.append(("info", text))
 
 
 class Publisher:
