@@ -12,7 +12,9 @@ Each rig runs one driver process (``backend:=sim``, ``use_sim_time:=true``) and,
   ``e_stop`` publisher.
 
 The driver's clock is read from the stamps of the state it publishes each control tick (odom or
-joint_states, stamped with its ``now`` in the tick that also runs its watchdog): /clock paces on it.
+joint_states; the tick also runs its watchdog): /clock paces on it. pioneer_driver stamps its state when
+the simulator measured it (never later than its ``now``), the others with their ``now``; the rig's state
+goes out every 20 ms, so either is the driver's clock to within a tick, except across a jump forward.
 """
 from __future__ import annotations
 
@@ -44,6 +46,7 @@ class SimClock:
         self._msg = Clock
         self._pub = node.create_publisher(Clock, "/clock", 10)
         self.now_ns = start_ns
+        self.jumped_to_ns = 0  # where the last discontinuity landed
         self.running = True
         self.silent = False  # a simulator stopped or dead: not even a frozen clock (with running False)
         self._behind = behind  # the driver's clock (ns) or None while unknown: pacing
@@ -64,7 +67,9 @@ class SimClock:
             self._publish()
             return
         driver = self._behind()
-        if driver is None or self.now_ns - driver < LEAD_S * S:
+        # the driver stamps its state when it was measured: one measured before a jump forward says nothing
+        # of where the driver's clock is now, and pacing on it would hold /clock back for good
+        if driver is None or driver < self.jumped_to_ns or self.now_ns - driver < LEAD_S * S:
             self.now_ns += int(dt * S)
             for step in self.steps:
                 step(dt)
@@ -72,7 +77,7 @@ class SimClock:
 
     def jump_to(self, ns: int) -> None:
         """A discontinuity (a jump, a restarted simulator): no simulated time passes in it."""
-        self.now_ns = ns
+        self.now_ns = self.jumped_to_ns = ns
         self._publish()
 
     def _publish(self) -> None:
@@ -340,6 +345,7 @@ class PioneerRig(DriverRig):
         self.node.create_subscription(JointState, "sim/pan_tilt/cmd",
                                       lambda m: self._sent("head", m.velocity, m.header.stamp), 1000)
         self.node.create_subscription(Odometry, "odom", lambda m: self._state(m.header.stamp), 100)
+        self.state_stamps: list[int] = []  # of each simulated state published
 
     def command(self, stamp_ns: int) -> None:
         sec, nanosec = divmod(stamp_ns, S)
@@ -351,9 +357,12 @@ class PioneerRig(DriverRig):
         head.header.stamp.sec, head.header.stamp.nanosec = sec, nanosec
         self.head_pub.publish(head)
 
+    state_offset_ns = 0  # the simulated state's stamp against /clock (a measurement's age, or a fault)
+
     def publish_state(self) -> None:
         odom = self._odom()
-        odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(self.clock.now_ns, S)
+        odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(self.clock.now_ns + self.state_offset_ns, S)
+        self.state_stamps.append(self.clock.now_ns + self.state_offset_ns)
         odom.pose.pose.orientation.w = 1.0
         self.odom_pub.publish(odom)
         joints = self._joints(name=["pan", "tilt"], position=[0.0, 0.0], velocity=[0.0, 0.0], effort=[])

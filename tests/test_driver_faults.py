@@ -202,6 +202,30 @@ def test_a_stopped_clock_freezes_the_driver_with_the_simulation(velocity):
 
 
 @recovering
+def test_the_pioneer_driver_stamps_its_state_when_measured_never_ahead_of_its_clock(velocity):
+    """A controller brings the reported rates forward to now by their age: odom stamped with the driver's
+    tick rather than the measurement said they were younger than they were (marco_kinematics.current_rates)."""
+    rig = velocity
+    if not isinstance(rig, PioneerRig):
+        pytest.skip("pioneer_driver's sim backend stamps its state; arm_driver's reports are its tick's")
+    rig.drive()
+    try:
+        rig.state_offset_ns = -int(0.04 * S)  # each state measured 40 ms before it goes out
+        n = len(rig.states)
+        rig.run_for(0.5, "states measured 40 ms before they go out")
+        echoed = {stamp for stamp, _ in rig.states[n:]}
+        assert len(echoed) >= 5 and echoed <= set(rig.state_stamps), (
+            f"odom stamps {sorted(echoed)[:5]} are not the measurements' {rig.state_stamps[-5:]}")
+        rig.state_offset_ns = int(1.0 * S)  # a state stamped ahead of /clock
+        n = len(rig.states)
+        rig.run_for(0.5, "states stamped 1 s ahead of /clock")
+        ahead = [stamp for stamp, _ in rig.states[n:] if stamp > rig.clock.now_ns]
+        assert len(rig.states) >= n + 5 and not ahead, f"odom stamped ahead of /clock: {ahead[:3]}"
+    finally:
+        rig.state_offset_ns = 0
+
+
+@recovering
 def test_a_silent_simulator_has_its_robot_stopped_within_the_backend_timeout_of_wall_time(velocity):
     """A simulator stopped (SIGSTOP) or dead: no /clock, no state. Simulated time stands still, so only the
     wall-time check of the backend can stop the robot; the controller still commands (as on a robot whose

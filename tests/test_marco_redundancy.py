@@ -200,8 +200,17 @@ def test_in_the_graph_the_image_converges_without_swinging_and_the_base_faces_th
     (bench/bench_marco_redundancy.py --graph compares the laws)."""
     from vs_tools.bag_analysis import load_servo_log, read_topic
 
+    from vs_runtime.interfaces import TwistStamped
+
     with marco_graph(tmp_path, monkeypatch, duration=240.0, **GRAPH_STARTS[start]) as (launcher, node, bag):
-        wait_sim_time(node, 16.0, timeout=220)
+        # the law's 16 s are counted from its first move: how long the graph takes to come up (camera_info
+        # discovered, the driver's e-stop wait) is not the law's, and under load it took 0.4-2.8 s
+        moves: list[float] = []
+        node.create_subscription(TwistStamped, f"{NS}/sim/cmd_vel", lambda msg: moves.append(
+            msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) if msg.twist.angular.z != 0.0 else None, 10)
+        wait_sim_time(node, 8.0, timeout=120, until=lambda: bool(moves))
+        assert moves, "the law did not move the robot in 8 s of simulated time; " + launcher.log_text[-3000:]
+        wait_sim_time(node, min(moves) + 16.0, timeout=220)
         t_stop = node.sim_time
         launcher.request_stop()
     log = load_servo_log(bag, NS)

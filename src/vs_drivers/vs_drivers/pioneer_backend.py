@@ -13,12 +13,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from vs_common.stamps import stamp_ns
 from vs_drivers.hardware_interface import HardwareInterface, Stamp
 
 
 @dataclass
 class PioneerState:
-    """Odometry of the base (m, rad, m/s, rad/s, odom frame) and the pan/tilt head (rad, rad/s)."""
+    """Odometry of the base (m, rad, m/s, rad/s, odom frame) and the pan/tilt head (rad, rad/s).
+
+    ``base_stamp_ns`` and ``head_stamp_ns``: when each was measured, on the node's clock, if the backend
+    knows (the simulator stamps its reports); None: as of the read. A controller that brings the
+    reported rates forward to now needs their true age: stamped with the driver's tick instead, they
+    were up to a tick and a frame older than they said, and in the loaded graph base and pan swung.
+    """
 
     x: float = 0.0
     y: float = 0.0
@@ -29,6 +36,8 @@ class PioneerState:
     tilt: float = 0.0
     pan_rate: float = 0.0
     tilt_rate: float = 0.0
+    base_stamp_ns: int | None = None
+    head_stamp_ns: int | None = None
 
 
 class BaseCommand(NamedTuple):
@@ -106,6 +115,7 @@ class SimBackend(HardwareInterface[PioneerCommand, PioneerState]):
         s.x, s.y = msg.pose.pose.position.x, msg.pose.pose.position.y
         s.theta = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
         s.v, s.w = msg.twist.twist.linear.x, msg.twist.twist.angular.z
+        s.base_stamp_ns = _stamp_ns_or_none(msg.header.stamp)
         self._have_odom = True
         self.link.heard()
 
@@ -116,5 +126,14 @@ class SimBackend(HardwareInterface[PioneerCommand, PioneerState]):
             s = self._state
             s.pan, s.tilt = pos["pan"], pos["tilt"]
             s.pan_rate, s.tilt_rate = vel.get("pan", 0.0), vel.get("tilt", 0.0)
+            s.head_stamp_ns = _stamp_ns_or_none(msg.header.stamp)
             self._have_joints = True
             self.link.heard()
+
+
+def _stamp_ns_or_none(stamp) -> int | None:
+    """A report's stamp in ns, or None (taken as "now") when it is no time."""
+    try:
+        return stamp_ns(stamp)
+    except ValueError:
+        return None

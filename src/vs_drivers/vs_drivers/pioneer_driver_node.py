@@ -28,7 +28,7 @@ from vs_common.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from vs_common.tf import TransformBroadcaster
 from vs_runtime.interfaces import DiagnosticArray, JointState, Odometry, TransformStamped, TwistStamped
 from vs_common.params_util import declare_params
-from vs_runtime.ros import Node, run_node
+from vs_runtime.ros import Node, Time, run_node
 from vs_control.marco_kinematics import MarcoParams
 from vs_drivers.command_guard import CommandGuard
 from vs_drivers.guarded_driver import BACKEND_TIMEOUT_S, GuardedDriver
@@ -126,9 +126,8 @@ class PioneerDriver(GuardedDriver, Node):
         state = self.backend.read()
         if state is None:
             return
-        stamp = now.to_msg()
         odom = Odometry(child_frame_id=self.p["base_frame"])
-        odom.header.stamp, odom.header.frame_id = stamp, self.p["odom_frame"]
+        odom.header.stamp, odom.header.frame_id = _measured(state.base_stamp_ns, now), self.p["odom_frame"]
         odom.pose.pose.position.x, odom.pose.pose.position.y = state.x, state.y
         odom.pose.pose.orientation.z, odom.pose.pose.orientation.w = math.sin(state.theta / 2), math.cos(state.theta / 2)
         odom.twist.twist.linear.x, odom.twist.twist.angular.z = state.v, state.w
@@ -142,7 +141,7 @@ class PioneerDriver(GuardedDriver, Node):
         joints = JointState(name=["pan", "tilt"], position=[state.pan, state.tilt],
                             velocity=[state.pan_rate, state.tilt_rate], effort=[])
         # joint coordinates have no frame; the header names the robot they belong to
-        joints.header.stamp, joints.header.frame_id = stamp, self.p["base_frame"]
+        joints.header.stamp, joints.header.frame_id = _measured(state.head_stamp_ns, now), self.p["base_frame"]
         self.joints_pub.publish(joints)
 
     def report(self) -> None:
@@ -150,6 +149,12 @@ class PioneerDriver(GuardedDriver, Node):
         values = {**self.guard.counts, **self.backend.faults()}
         self.diag_pub.publish(diagnostic_array(self.get_clock().now().to_msg(), f"{self.get_name()}: pioneer",
                                                level, message, values, hardware_id=self.p["backend"]))
+
+
+def _measured(stamp_ns: int | None, now: Time):
+    """A report's stamp: when it was measured, never later than ``now`` (a simulator's clock a little ahead
+    of this node's is not data from the future), or ``now`` when the backend does not know."""
+    return now.to_msg() if stamp_ns is None or stamp_ns > now.nanoseconds else Time(nanoseconds=stamp_ns).to_msg()
 
 
 def main(args: list[str] | None = None) -> int:
