@@ -147,12 +147,20 @@ class SimNode(Node):
 
     def answered(self, entry: str, stamp_ns: int) -> None:
         """A message on lockstep entry ``entry`` stamped ``stamp_ns`` (nothing unless the entry is one)."""
-        if self.gate is not None and entry in self.lockstep and self.gate.answer(entry, stamp_ns):
+        gate = self.gate
+        if gate is None or entry not in self.lockstep:
+            return
+        waiting = bool(gate.awaiting)
+        if gate.answer(entry, stamp_ns):
             # the simulated time of the switch: the frames after it are the ones waited for
             self.get_logger().info(
                 f"lockstep: every lockstep topic answered the frame at {stamp_ns / 1e9:.3f} s: back in lockstep "
                 f"at {self._sim_time().nanoseconds / 1e9:.3f} s, after "
-                f"{time.monotonic() - self.gate.free_since:.1f} s of free running")
+                f"{time.monotonic() - gate.free_since:.1f} s of free running")
+        elif waiting and not gate.awaiting:
+            # the frame is answered in full: time goes on now, not up to a timer period later (10 ms of
+            # each frame at real-time factor 1)
+            self._tick()
 
     def _sim_time(self) -> Time:
         return Time(nanoseconds=int(round(self.step_count * self.p["time_step"] * 1e9)))
@@ -174,9 +182,16 @@ class SimNode(Node):
         now = time.monotonic()
         elapsed, self.last_wall = now - self.last_wall, now
         gate = self.gate
+        if gate is not None and not self._graph_present():
+            return
+        dt = self.p["time_step"]
+        rate = self._rate()
+        # real-time pacing by a budget of simulated time, so slow frames are caught up, not lost. The wall
+        # time a frame waits for its answer counts: a graph that answers within the frame period then
+        # costs no simulated time (left out, each frame took its period plus the wait: 0.74x real time)
+        self.budget = self.budget + elapsed * rate if rate > 0 else dt * self.steps_per_frame
+        self.budget = min(self.budget, dt * self.steps_per_frame)
         if gate is not None:
-            if not self._graph_present():
-                return
             was, skips = gate.state, gate.startup_skips
             if self.step_count >= self.answer_deadline and gate.blocked(now):
                 # simulated time stands still while the graph works on the last frame; the clock says so
@@ -192,11 +207,6 @@ class SimNode(Node):
                 self.get_logger().warning(
                     f"lockstep: no answer on {gate.silent} for {gate.timeout} s: going on, free running at "
                     f"real-time factor {self._rate():g} until every lockstep topic answers a frame")
-        dt = self.p["time_step"]
-        rate = self._rate()
-        # real-time pacing by a budget of simulated time, so slow frames are caught up, not lost
-        self.budget = self.budget + elapsed * rate if rate > 0 else dt * self.steps_per_frame
-        self.budget = min(self.budget, dt * self.steps_per_frame)
         if self.run_start_wall is None and self.budget >= dt * (1 - 1e-9):
             self.run_start_wall = now
         scene = self.scene
