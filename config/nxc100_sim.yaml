@@ -10,9 +10,11 @@
   ros__parameters:
     use_sim_time: false          # ... that the simulator publishes
     scene: nxc100
-    # TinyRenderer: ~25 ms a stereo pair here (EGL on llvmpipe ~90 ms, and it casts shadows the
-    # cached room cannot have); both are calibrated to the same K
-    renderer: tiny
+    # EGL (llvmpipe here) with its shadow-map pass off (vs_sim.egl_shadow_pass): 40 ms a stereo pair of
+    # the cell against TinyRenderer's 155 (in-process, 2026-12-24), which kept an rclpy simulator busy
+    # and made moves wait for it (the moving ball 25 mm behind instead of 7). auto falls back to tiny
+    # where EGL cannot load; both are calibrated to the same K (nxc100_scene.rendering_camera)
+    renderer: auto
     seed: 1
     # two Logitech-class webcams at 640x480: 45 deg vertical, 57.8 deg horizontal field of view
     camera.width: 640

@@ -82,11 +82,9 @@ def test_the_arm_reaches_a_still_ball(tmp_path, monkeypatch, calibration):
 
 
 def test_the_arm_follows_a_moving_ball(tmp_path, monkeypatch, calibration):
-    # The simulator on the embedded runtime, the rest on the default: on this 2-core machine the rclpy
-    # simulator is saturated (99% busy, two 640x480 renders per 0.1 s beside rclpy's costlier nodes),
-    # commands wait for its next frame, and moves take 0.25 s instead of 0.1 s (25 mm median instead of
-    # 15 mm; `vs demo nxc100` on each runtime shows it). Keeping the cell in real time is issue 10's.
-    t, err, status = _track(tmp_path, monkeypatch, calibration, "track", 25.0, node_env={"sim": {"VS_RUNTIME": "dds"}})
+    # The whole graph on the default runtime. With TinyRenderer (155 ms a pair) the rclpy simulator was
+    # saturated, moves waited for its next frame, and the tool trailed 25 mm (median); with EGL, 7.2 mm.
+    t, err, status = _track(tmp_path, monkeypatch, calibration, "track", 25.0)
     following = err[t > t[0] + 5.0]  # after the first approach from the home pose
     # at 5 cm/s with moves of ~0.1 s between camera frames the tool trails by about a frame's travel
     assert np.median(following) < 0.020 and following.max() < 0.050, \

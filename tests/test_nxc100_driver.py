@@ -473,3 +473,37 @@ def test_sim_backend_drives_a_fake_sim_one_move_at_a_time(joined_domain):
         stop_node_process(proc, watch)
     finally:
         close_hand_and_process(hand, proc)
+
+
+def test_on_simulated_time_goals_before_the_first_clock_are_held_not_refused(joined_domain):
+    """A driver on simulated time has no time before its first /clock (0): each goal would look stamped in the
+    future. Seen in the NXC-100 graph when the driver's /clock matched a second after its goals did."""
+    from vs_runtime.interfaces import Clock
+
+    proc, watch = start_driver(joined_domain, "/nxc100clock", "backend:=sim", "use_sim_time:=true")
+    hand = None
+    try:
+        assert watch.wait_for(lambda line: "backend sim" in line, START_TIMEOUT), watch.text()
+        hand = Hand("/nxc100clock", "test_nxc100_clock_hand")
+        sim = FakeSim(hand)
+        goal = [0.40, 0.10, 0.50]
+        # held while the e-stop is not known yet, and on after it is (the status no longer waits for it)
+        hand.spin_until(lambda: hand.last() is not None and "waiting" not in hand.last()[1], 15.0,
+                        "the driver hears the e-stop", every=lambda: hand.goal(goal))
+        held = hand.count("held_at_start")
+        hand.spin_until(lambda: hand.count("held_at_start") >= held + 10, 5.0, "goals before any /clock are held",
+                        every=lambda: hand.goal(goal))
+        assert hand.count("refused") == 0 and not sim.commands, (hand.statuses[-1], watch.text()[-2000:])
+
+        clock_pub = hand.node.create_publisher(Clock, "/clock", 10)
+
+        def clock_and_goal() -> None:  # simulated time that runs with the goals' stamps (the test's clock)
+            clock_pub.publish(Clock(clock=hand.node.get_clock().now().to_msg()))
+            hand.goal(goal)
+
+        hand.spin_until(lambda: len(sim.commands) >= 1, 10.0, "once its clock runs, the goal is taken",
+                        every=clock_and_goal)
+        assert hand.count("refused") == 0, (hand.statuses[-1], watch.text()[-2000:])
+        stop_node_process(proc, watch)
+    finally:
+        close_hand_and_process(hand, proc)

@@ -135,9 +135,11 @@ class Nxc100Driver(Node):
         self.e_stop_watch.start.commanded()
         self._forget_other_timeline()
         self.counts["received"] += 1
-        if not self.e_stop_watch.known():
-            # a (re)started driver starts no move before a latched e-stop has had the time to arrive: the goal is
-            # not refused (nothing is wrong with it), only not taken; perception sends the next one
+        if not self.e_stop_watch.known() or self.get_clock().now().nanoseconds == 0:
+            # a (re)started driver starts no move before a latched e-stop has had the time to arrive, nor
+            # before its clock runs (on simulated time, no /clock yet: every goal would look stamped in the
+            # future): the goal is not refused (nothing is wrong with it), only not taken; perception sends
+            # the next one
             self.counts["held_at_start"] += 1
             self.publish_status()
             return
