@@ -90,8 +90,10 @@ def test_the_seeds_two_stage_law_stalls_short_of_the_goal(tmp_path, monkeypatch)
 
 def test_pattern_out_of_view_robot_stays_stopped(tmp_path, monkeypatch):
     """Turned 40 deg away, the target is partly out of the image: null commands, no motion, no crash."""
+    # 8 s, of which the bag may miss the first few: its recorder matched the features 2.3 and 3.2 s of simulated
+    # time late in two loaded CI runs (the simulator waits for the graph's readers, not for the recorder's)
     with marco_graph(tmp_path, monkeypatch, duration=120.0, x=-0.2, theta=0.7, pan=0.0) as (launcher, node, bag):
-        wait_sim_time(node, 5.0, timeout=100)
+        wait_sim_time(node, 8.0, timeout=100)
         launcher.request_stop()
     assert not launcher.failed, launcher.log_text[-3000:]
     log = _load(bag)

@@ -25,11 +25,11 @@ class FrameScene(SimScene):
 
     def __init__(self, node, p: dict) -> None:
         super().__init__(node, p)
-        self.frames: list[int] = []  # stamp ns of each frame published
+        self.frames: list = []  # the stamp of each frame published
 
     def publish_frame(self, stamp, await_answers) -> None:
         await_answers(stamp)
-        self.frames.append(stamp.sec * 10**9 + stamp.nanosec)
+        self.frames.append(stamp)
 
 
 @pytest.fixture
@@ -57,7 +57,7 @@ def run(node, wall: list[float], answer_after_s: float, seconds: float, warm_up_
     """Simulated seconds per wall second over ``seconds`` of wall time after ``warm_up_s`` (time starts),
     with each frame answered ``answer_after_s`` after it went out; the node's timer fires every TICK_S."""
     frames = node.scene.frames
-    due: list[tuple[float, int]] = []
+    due: list[tuple[float, object]] = []
     answered, sim0 = 0, None
     start = wall[0]
     next_tick = start

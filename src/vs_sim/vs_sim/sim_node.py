@@ -123,7 +123,7 @@ class SimNode(Node):
                 raise ValueError(f"lockstep.topics entry {entry!r}: {type_name} has no header, so no stamp "
                                  "to say which frame it answers")
             self.answer_subs.append(self.create_subscription(
-                msg_type, topic, lambda msg, t=entry: self.answered(t, _stamp_ns(msg.header.stamp)), 10))
+                msg_type, topic, lambda msg, t=entry: self.answered(t, msg.header.stamp), 10))
         rtf = p["real_time_factor"]
         self.budget = 0.0
         self.last_wall = self.last_clock_wall = time.monotonic()
@@ -145,11 +145,13 @@ class SimNode(Node):
             rgb = np.full_like(rgb, 128)
         return self.noise.apply(rgb)
 
-    def answered(self, entry: str, stamp_ns: int) -> None:
-        """A message on lockstep entry ``entry`` stamped ``stamp_ns`` (nothing unless the entry is one)."""
+    def answered(self, entry: str, stamp) -> None:
+        """A message on lockstep entry ``entry`` stamped ``stamp`` (builtin_interfaces/Time): nothing unless
+        the entry is one."""
         gate = self.gate
         if gate is None or entry not in self.lockstep:
             return
+        stamp_ns = _stamp_ns(stamp)
         waiting = bool(gate.awaiting)
         if gate.answer(entry, stamp_ns):
             # the simulated time of the switch: the frames after it are the ones waited for

@@ -31,7 +31,7 @@ class SimScene:
     values replace the node's defaults of the same name). Made with the simulator node and the declared
     parameters ``p``; of the node it uses what a Node has (publishers, subscriptions, logger) and
     ``world``, ``tf``, ``step_count``, ``camera_image(rgb)``, ``frame_time_pub`` and
-    ``answered(entry, stamp_ns)`` (vs_sim.sim_node.SimNode), so it never imports the node."""
+    ``answered(entry, stamp)`` (vs_sim.sim_node.SimNode), so it never imports the node."""
 
     PARAMETERS: ClassVar[dict] = {}
     lays_ground = True  # the world's plain floor; False: the scene lays its own

@@ -43,11 +43,6 @@ FEATURES_ANSWER = "features:geometry_msgs/msg/PolygonStamped"
 POINT_ANSWER = "target/point:geometry_msgs/msg/PointStamped"
 
 
-def _stamp_ns(stamp) -> int:
-    """The frame a message answers (a malformed stamp answers none)."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 class IcaroNodeScene(SimScene):
     # config/icaro.yaml and config/icaro_sim.yaml are the scene's defaults (the loop outside the graph reads
     # them too), the frames at camera.rate (1/30 s is no whole number of 1 ms steps: each frame on the step
@@ -181,14 +176,14 @@ class IcaroNodeScene(SimScene):
             self._take_vision(stamp, None)
             if loop.law == "pbvs":
                 # p4p_pose says nothing to a lost pattern: the frame is answered all the same
-                self.node.answered(POINT_ANSWER, _stamp_ns(stamp))
+                self.node.answered(POINT_ANSWER, stamp)
         elif loop.law == "ibvs":
             self._take_vision(stamp, points)
-        self.node.answered(FEATURES_ANSWER, _stamp_ns(stamp))
+        self.node.answered(FEATURES_ANSWER, stamp)
 
     def _on_point(self, msg: PointStamped) -> None:
         self._take_vision(msg.header.stamp, [msg.point.x, msg.point.y, msg.point.z])
-        self.node.answered(POINT_ANSWER, _stamp_ns(msg.header.stamp))
+        self.node.answered(POINT_ANSWER, msg.header.stamp)
 
     def _take_vision(self, stamp, value) -> None:
         """Into the loop, on simulated time: it refuses what the camera cannot have seen (holding, as on a lost
