@@ -188,6 +188,14 @@ class FaultRun:
     def pid(self, victim: str) -> int:
         return self.launcher.procs[f"{self.case.namespace.strip('/')}/{self.case.parts[victim]}"].pid
 
+    def _log_tail(self, chars: int = 2500) -> str:
+        """The end of what the graph has printed so far (the launcher's log file), or why there is none."""
+        name = getattr(self.launcher.out, "name", None)
+        try:
+            return Path(name).read_text()[-chars:] if isinstance(name, str) else "(the launcher logs to a stream)"
+        except OSError as exc:
+            return f"(the launcher's log {name}: {exc})"
+
     def spin_until(self, predicate, timeout: float, what: str, invariant=None) -> float:
         """Spin until ``predicate()``; returns the wall s it took. AssertionError naming ``what`` after
         ``timeout`` s or when ``invariant()`` (a string: what broke, "" while it holds) says so."""
@@ -201,7 +209,10 @@ class FaultRun:
             if predicate():
                 return time.monotonic() - start
             if time.monotonic() - start > timeout:
-                raise AssertionError(f"{self.name}: not within {timeout:g} s: {what} (sim {self.node.sim_time:.3f} s)")
+                # the graph's own words say which link went quiet (once: a controller silent for 60 s after
+                # SIGCONT, with no lockstep resumption in the simulator's log)
+                raise AssertionError(f"{self.name}: not within {timeout:g} s: {what} (sim {self.node.sim_time:.3f} s, "
+                                     f"{len(self.sent)} driver commands seen); graph log:\n{self._log_tail()}")
             spin_once(self.node, timeout_sec=0.01)
 
     # -- one fault ------------------------------------------------------------------------------
