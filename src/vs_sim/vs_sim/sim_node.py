@@ -43,6 +43,7 @@ import numpy as np
 
 from vs_common.diagnostics import DIAGNOSTICS_TOPIC, OK, WARN, diagnostic_array
 from vs_common.params_util import declare_params
+from vs_common.stamps import stamp_ns as stamp_to_ns
 from vs_common.tf import StaticTransformBroadcaster, TransformBroadcaster
 from vs_runtime.interfaces import Bool, Clock, DiagnosticArray, TimeReference, get_message
 from vs_runtime.ros import Node, Time, run_node
@@ -151,7 +152,10 @@ class SimNode(Node):
         gate = self.gate
         if gate is None or entry not in self.lockstep:
             return
-        stamp_ns = _stamp_ns(stamp)
+        try:
+            stamp_ns = stamp_to_ns(stamp)
+        except ValueError:
+            return  # a malformed stamp names no frame
         waiting = bool(gate.awaiting)
         if gate.answer(entry, stamp_ns):
             # the simulated time of the switch: the frames after it are the ones waited for
@@ -246,7 +250,7 @@ class SimNode(Node):
         (free running: the gate watches for the answers). Called before the frame goes out, so that no
         answer can arrive before the gate expects it."""
         if self.gate is not None:
-            self.gate.frame(_stamp_ns(stamp), time.monotonic())
+            self.gate.frame(stamp_to_ns(stamp), time.monotonic())
 
     def _report(self) -> None:
         now = time.monotonic()
@@ -284,10 +288,6 @@ class SimNode(Node):
         self.scene.close()
         self.world.close()
         super().destroy_node()
-
-
-def _stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def main(args: list[str] | None = None) -> int:
