@@ -11,9 +11,10 @@ t. Our own node (graph_run's) subscribes to /marco/camera/image_raw (reliable, d
 
 The image reaches our node and the detector side by side, so its transport from the sim is not
 in this figure (what is: the detector's copy arriving later than ours, detection, the features'
-transport, the law, the command's transport). Our node's arrival time of the image is itself a
-little late (it deserialises its own 1.3 MB copy first), which makes the figure a lower bound of
-that part too. The true figure, from the camera to the command with every transport in it, comes
+transport, the law, the command's transport). Our node takes the image serialised (``raw=True``, as
+the recorder does) and reads its stamp from the first bytes: a probe that deserialised its own 1.3 MB
+copy into a message added that work to the graph's two cores (camera -> cmd_vel 10.5 ms median
+against 8.8 without a probe, rclpy) and noted its arrival after it. The true figure, from the camera to the command with every transport in it, comes
 from the sim's ``sim/frame_time``: the system clock's time (time.time) as each frame goes out,
 stamped with the frame's time, against the system clock's time at the command's arrival:
 
@@ -38,6 +39,7 @@ import bisect
 import os
 import random
 import shutil
+import struct
 import subprocess
 import sys
 import tempfile
@@ -61,6 +63,14 @@ def stamp_ns(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
+def serialized_stamp_ns(data: bytes) -> int:
+    """header.stamp of a serialised message that begins with a std_msgs/Header (XCDR1: a 4-byte
+    encapsulation header, whose second byte says the byte order, then stamp.sec and stamp.nanosec)."""
+    order = "<" if data[1] & 1 else ">"
+    sec, nanosec = struct.unpack_from(order + "iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
 def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]], Path, int]:
     """Run the graph for ``seconds`` of sim time; arrival times (monotonic s) per topic and stamp, bag, domain."""
     domain = random.SystemRandom().randint(100, 230)
@@ -71,10 +81,10 @@ def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]
 
     arrivals: dict[str, dict[int, float]] = {"image": {}, "features": {}, "cmd": {}, "published": {}, "cmd_wall": {}}
 
-    def note(kind: str):
+    def note(kind: str, stamp=stamp_ns):
         def callback(msg) -> None:
             now, wall = time.monotonic(), time.time()  # first thing: what follows must not count
-            arrivals[kind].setdefault(stamp_ns(msg), now)
+            arrivals[kind].setdefault(stamp(msg), now)
             if kind == "cmd":
                 arrivals["cmd_wall"].setdefault(stamp_ns(msg), wall)
         return callback
@@ -85,8 +95,8 @@ def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]
     bag = workdir / "bag"
     with graph_run("marco_sim", bag, workdir / "launch.log", {"real_time_factor": "1.0"},
                    max_duration=4 * seconds + 120) as (launcher, node):
-        node.create_subscription(Image, f"{NS}/camera/image_raw", note("image"),
-                                 QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
+        node.create_subscription(Image, f"{NS}/camera/image_raw", note("image", serialized_stamp_ns),
+                                 QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         node.create_subscription(PolygonStamped, f"{NS}/features", note("features"), 10)
         node.create_subscription(TwistStamped, f"{NS}/cmd_vel", note("cmd"), 10)
         node.create_subscription(TimeReference, f"{NS}/sim/frame_time", on_frame_time, 10)

@@ -12,9 +12,10 @@ from vs_runtime.backend import use_rclpy
 from vs_runtime.cost import CostAccounting
 
 if use_rclpy():
-    from vs_runtime.transport import apply_profiles
+    from vs_runtime.transport import apply_profiles, pin_malloc_thresholds
 
     apply_profiles()  # before rclpy creates a participant: Fast DDS reads its profile then
+    pin_malloc_thresholds()  # before any image buffer (or DDS thread) exists
     from rclpy import init, ok, shutdown, spin, spin_once, try_shutdown
     from rclpy.clock import Clock, ClockType
     from rclpy.duration import Duration

@@ -15,6 +15,7 @@ import threading
 from importlib import resources
 
 from vs_runtime.rosargs import RosArgs, parse_ros_args
+from vs_runtime.transport import pin_malloc_thresholds
 
 
 class NotInitializedError(RuntimeError):
@@ -89,28 +90,6 @@ def _selects_interfaces(uri: str) -> bool:
     return any(tag in text for text in texts for tag in ("<NetworkInterface", "<NetworkInterfaceAddress"))
 
 
-def _pin_malloc_thresholds() -> None:
-    """Keep glibc from mmap-ing and unmapping every ~900 KiB image buffer.
-
-    Each received image is copied twice into fresh buffers; with glibc's adaptive thresholds those
-    buffers are often new mappings whose pages are faulted in and zeroed every time. Pinning the
-    thresholds (measured in bench/bench_transport.py --fixed-malloc) cut image latency by a third.
-    """
-    import ctypes
-    import ctypes.util
-
-    name = ctypes.util.find_library("c")
-    if not name or os.environ.get("MALLOC_MMAP_THRESHOLD_"):
-        return
-    try:
-        libc = ctypes.CDLL(name)
-        m_trim_threshold, m_mmap_threshold = -1, -3
-        libc.mallopt(m_mmap_threshold, 32 << 20)
-        libc.mallopt(m_trim_threshold, 256 << 20)
-    except (OSError, AttributeError):  # not glibc: nothing to tune
-        pass
-
-
 class Context:
     def __init__(self) -> None:
         self.args: RosArgs | None = None
@@ -127,7 +106,7 @@ class Context:
     def init(self, args: list[str] | None) -> None:
         if self.args is not None and not self._shutdown_event.is_set():
             raise RuntimeError("init() called twice without shutdown()")
-        _pin_malloc_thresholds()
+        pin_malloc_thresholds()
         self.args = parse_ros_args(list(sys.argv if args is None else args))
         self._shutdown_event.clear()
 
