@@ -196,6 +196,13 @@ class FaultRun:
         except OSError as exc:
             return f"(the launcher's log {name}: {exc})"
 
+    def take_delivered(self, most: int = 20) -> None:
+        """Run the callbacks of what has already reached our node (up to ``most``), without waiting."""
+        from vs_runtime.ros import spin_once
+
+        for _ in range(most):
+            spin_once(self.node, timeout_sec=0.0)
+
     def spin_until(self, predicate, timeout: float, what: str, invariant=None) -> float:
         """Spin until ``predicate()``; returns the wall s it took. AssertionError naming ``what`` after
         ``timeout`` s or when ``invariant()`` (a string: what broke, "" while it holds) says so."""
@@ -237,8 +244,13 @@ class FaultRun:
             # wall time: the deadline a loaded machine may need; simulated time: the bound itself (a machine
             # that cannot simulate at the real-time factor takes longer in wall time, not in simulated time)
             ran = self.node.sim_time - sim0
-            return (f"simulated time ran {ran:.3f} s past the fault, beyond {sim_bound:.3f} s, without a stop"
-                    if ran > sim_bound else self.stale(n))
+            if ran > sim_bound and not self.at_rest(n):
+                # our node takes one message per spin: a /clock past the bound may have been taken while the
+                # stop, sent before it, waited behind it (CI, loaded: 0.597 s seen against 0.590 s)
+                self.take_delivered()
+                if not self.at_rest(n):
+                    return f"simulated time ran {ran:.3f} s past the fault, beyond {sim_bound:.3f} s, without a stop"
+            return self.stale(n)
 
         self.spin_until(lambda: self.at_rest(n), bound + slack_s if victim == "sim" else recover_timeout,
                         f"{sig} of the {victim}: every output zero within {self.bounds.describe(victim)} "
