@@ -94,40 +94,6 @@ def test_until_the_graph_has_answered_a_frame_an_unanswered_one_lets_the_next_go
     assert gate.answer(HEAD, 9_000) and gate.started
 
 
-def test_while_the_graph_comes_up_an_unanswered_frame_is_waited_for_startup_retry_only():
-    gate = LockstepGate(TOPICS, timeout=5.0, startup_timeout=30.0, startup_retry=0.5)
-    gate.frame(1_000, now=0.0)
-    assert gate.blocked(0.49)
-    # lost on a one-sided discovery: the next frame goes after 0.5 s, not after the 5 s time-out
-    assert not gate.blocked(0.5) and gate.state == LOCKSTEP and gate.startup_skips == 1
-    gate.frame(2_000, now=0.5)
-    gate.answer(CMD, 1_000)  # a late answer to the frame let go names no frame now
-    gate.answer(HEAD, 1_000)
-    assert not gate.started and gate.blocked(0.99) and not gate.blocked(1.0) and gate.startup_skips == 2
-    gate.frame(3_000, now=1.0)
-    gate.answer(CMD, 3_000)
-    gate.answer(HEAD, 3_000)
-    assert gate.started and not gate.blocked(1.0)
-    # once the graph has answered a frame, an unanswered one is a time-out after the whole 5 s
-    gate.frame(4_000, now=2.0)
-    assert gate.blocked(6.9) and gate.state == LOCKSTEP
-    assert not gate.blocked(7.0) and gate.state == FREE_RUNNING and gate.timeouts == 1 and gate.startup_skips == 2
-
-
-def test_startup_retry_is_never_longer_than_the_time_out_and_past_startup_timeout_a_frame_times_out():
-    gate = LockstepGate(TOPICS, timeout=1.0, startup_timeout=30.0, startup_retry=4.0)
-    gate.frame(1_000, now=0.0)
-    assert gate.blocked(0.99) and not gate.blocked(1.0) and gate.startup_skips == 1
-    # a graph silent for the whole start-up window: its next frame waits the time-out, then time runs free
-    gate = LockstepGate(TOPICS, timeout=3.0, startup_timeout=2.0, startup_retry=0.5)
-    for i in range(3):
-        gate.frame((i + 1) * 1_000, now=0.5 * i)
-        assert gate.blocked(0.5 * i + 0.49) and not gate.blocked(0.5 * i + 0.5) and gate.state == LOCKSTEP
-    gate.frame(4_000, now=1.5)  # its wait outlasts the window, which ends at 2 s: the time-out is counted from 1.5
-    assert gate.blocked(2.0) and gate.blocked(4.49) and gate.state == LOCKSTEP
-    assert not gate.blocked(4.5) and gate.state == FREE_RUNNING and gate.startup_skips == 3 and gate.timeouts == 1
-
-
 def test_gate_takes_a_slow_graphs_late_answer_to_the_frame_that_timed_out():
     gate = _timed_out_gate(1_000)
     gate.frame(2_000, now=12.1)
@@ -161,9 +127,6 @@ def test_free_running_paces_as_fast_as_lockstep_allows_at_real_time():
     (dict(topics=TOPICS, timeout=float("inf")), "lockstep.timeout"),
     (dict(topics=TOPICS, timeout=1.0, startup_timeout=0.0), "lockstep.startup_timeout"),
     (dict(topics=TOPICS, timeout=1.0, startup_timeout=float("nan")), "lockstep.startup_timeout"),
-    (dict(topics=TOPICS, timeout=1.0, startup_retry=0.0), "lockstep.startup_retry"),
-    (dict(topics=TOPICS, timeout=1.0, startup_retry=-1.0), "lockstep.startup_retry"),
-    (dict(topics=TOPICS, timeout=1.0, startup_retry=float("nan")), "lockstep.startup_retry"),
     (dict(topics=TOPICS, timeout=1.0, memory=0), "memory"),
 ])
 def test_gate_refuses_bad_settings(kwargs, match):

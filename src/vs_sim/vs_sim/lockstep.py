@@ -7,10 +7,8 @@ the graph has answered its first frame, an unanswered frame only lets the next o
 lockstep, for up to ``startup_timeout``: a graph coming up on a loaded machine (Python imports, DDS
 discovery along the chain) took more than 5 s, and time run free meanwhile would be time the controller
 never saw; and a first frame or its answer may be lost while discovery is one-sided (a writer that has
-not matched its reader yet sends it nothing), so waiting on that one frame could last for ever. Such a
-frame is waited for ``startup_retry`` only, not ``timeout``: on rclpy the first frame of most MARCO runs
-was lost so (the detector's features or the controller's command not matched yet), and each run began
-with the whole 5 s time-out. No robot moves before the graph answers, so neither wait costs safety.
+not matched its reader yet sends it nothing), so waiting on that one frame could last for ever. No robot
+moves before the graph answers, so the wait costs no safety.
 The simulator node (vs_sim.sim_node) feeds the gate its frames, the answers' stamps and the wall clock.
 """
 from __future__ import annotations
@@ -33,13 +31,11 @@ class LockstepGate:
     """
 
     def __init__(self, topics: list[str], timeout: float, memory: int = 100,
-                 startup_timeout: float | None = None, startup_retry: float | None = None) -> None:
+                 startup_timeout: float | None = None) -> None:
         if not topics:
             raise ValueError("a lockstep gate needs at least one topic")
         startup_timeout = timeout if startup_timeout is None else startup_timeout
-        startup_retry = timeout if startup_retry is None else startup_retry
-        for name, value in (("lockstep.timeout", timeout), ("lockstep.startup_timeout", startup_timeout),
-                            ("lockstep.startup_retry", startup_retry)):
+        for name, value in (("lockstep.timeout", timeout), ("lockstep.startup_timeout", startup_timeout)):
             if not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a finite number of seconds > 0, got {value}")
         if memory < 1:
@@ -47,7 +43,6 @@ class LockstepGate:
         self.topics = tuple(topics)
         self.timeout = float(timeout)
         self.startup_timeout = float(startup_timeout)
-        self.startup_retry = min(float(startup_retry), self.timeout)  # never longer than a time-out
         self.started = False  # whether the graph has answered a frame in full yet
         self.first_frame_at: float | None = None  # wall time of the first frame
         self.startup_skips = 0  # frames let go unanswered while the graph came up
@@ -97,15 +92,12 @@ class LockstepGate:
         free running (see :attr:`state`, :attr:`timeouts`) and returns False."""
         if self.state == FREE_RUNNING or not self.awaiting:
             return False
-        waited = now - self.awaiting_since
+        if now - self.awaiting_since < self.timeout:
+            return True
         if not self.started and now - self.first_frame_at < self.startup_timeout:
-            if waited < self.startup_retry:
-                return True
             self.startup_skips += 1  # the next frame goes out, still in lockstep
             self.awaiting = {}
             return False
-        if waited < self.timeout:
-            return True
         self.timeouts += 1
         self.silent = sorted(self.awaiting)
         stamp = next(iter(self.awaiting.values()))

@@ -29,8 +29,8 @@ seconds ends lockstep: time then runs free at ``real_time_factor`` (1 if that is
 graph answers"), as a real robot's would, so that a driver's watchdog on simulated time stops the
 robot as soon as it would on hardware, until every lockstep topic answers one frame again
 (:class:`vs_sim.lockstep.LockstepGate`; the state is on /diagnostics). Until the graph has answered a
-frame, for up to ``lockstep.startup_timeout``, a frame unanswered for ``lockstep.startup_retry`` wall
-seconds lets the next one go in lockstep instead: the graph is still coming up. While it waits, it publishes
+frame, for up to ``lockstep.startup_timeout``, an unanswered frame lets the next one go in lockstep
+instead: the graph is still coming up. While it waits, it publishes
 /clock again, unchanged, every ``HEARTBEAT_S`` of wall time: a simulator that waits is alive, and
 the drivers hold a robot whose simulator falls silent (vs_drivers.guarded_driver).
 """
@@ -61,7 +61,6 @@ COMMON = {
     "camera.cx": 319.5, "camera.cy": 239.5,
     "camera.frame_id": "camera_optical_frame", "camera.noise_std": 0.0,
     "lockstep.topics": [""], "lockstep.timeout": 2.0, "lockstep.startup_timeout": 30.0,
-    "lockstep.startup_retry": 0.5,
 }
 # every parameter the node may declare, whatever the scene (tests/test_param_files.py)
 PARAMETERS = {**COMMON, **{k: v for kind in SCENES.values() for k, v in kind.PARAMETERS.items()}}
@@ -111,8 +110,7 @@ class SimNode(Node):
         if self.lockstep:  # a frame is answered once the scene's own controller has its inputs
             self.lockstep = list(dict.fromkeys(self.lockstep + self.scene.answers_added))
         self.gate = LockstepGate(self.lockstep, p["lockstep.timeout"],
-                                 startup_timeout=p["lockstep.startup_timeout"],
-                                 startup_retry=p["lockstep.startup_retry"]) if self.lockstep else None
+                                 startup_timeout=p["lockstep.startup_timeout"]) if self.lockstep else None
         self.answer_subs: list = []
         for entry in self.lockstep:
             if entry in self.scene.answer_subscriptions:
@@ -209,7 +207,7 @@ class SimNode(Node):
                 return
             if gate.startup_skips != skips:
                 self.get_logger().info(
-                    f"lockstep: no answer on every lockstep topic for {gate.startup_retry:g} s while the graph comes up: "
+                    f"lockstep: no answer on every lockstep topic for {gate.timeout} s while the graph comes up: "
                     f"the next frame goes, still in lockstep", throttle_duration_sec=5.0)
             if gate.state != was:
                 self.get_logger().warning(
