@@ -347,10 +347,7 @@ def test_in_lockstep_the_sim_waits_for_the_answer_to_each_stereo_pair(start_node
     proc, watch = start_node(["run", "vs_sim", "sim", "--ros-args", "-r", "__ns:=/nxc100", "-p", "scene:=nxc100",
                               "-p", "renderer:=tiny", "-p", "real_time_factor:=0.0",
                               "-p", "lockstep.topics:=['target/point:geometry_msgs/msg/PointStamped']",
-                              "-p", "lockstep.timeout:=30.0",
-                              # each pair is answered 0.5 s late on purpose, the first one too: no retry
-                              # while the graph comes up (vs_sim.lockstep: startup_retry)
-                              "-p", "lockstep.startup_retry:=30.0"],
+                              "-p", "lockstep.timeout:=30.0"],
                              ready="lockstep on ['target/point")
     hand = None
     try:
