@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import struct
 import subprocess
 import sys
 import time
@@ -77,6 +76,7 @@ def main() -> int:
     env = private_env()
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
     from foxglove_client import FoxgloveClient
+    from vs_common.stamps import serialized_stamp_ns
     from vs_runtime.interfaces import Image
     from vs_runtime.ros import RUNTIME, Node, QoSProfile, init, spin_once, try_shutdown
 
@@ -105,10 +105,8 @@ def main() -> int:
                 sent += 1
             for _, _, payload in client.poll(0.002):
                 now = time.time_ns()
-                # the CDR header stamp: 4-byte encapsulation, then int32 sec, uint32 nanosec
-                sec, nsec = struct.unpack_from("<iI", payload, 4)
                 if watched:
-                    latencies.append((now - (sec * 1_000_000_000 + nsec)) / 1e6)
+                    latencies.append((now - serialized_stamp_ns(payload)) / 1e6)
             spin_once(node, timeout_sec=0.0)
         n = sent - first
         return n, (process_cpu(view.pid) - cpu0[0]) / n * 1e3, (process_cpu(bare.pid) - cpu0[1]) / n * 1e3

@@ -39,7 +39,6 @@ import bisect
 import os
 import random
 import shutil
-import struct
 import subprocess
 import sys
 import tempfile
@@ -63,18 +62,11 @@ def stamp_ns(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def serialized_stamp_ns(data: bytes) -> int:
-    """header.stamp of a serialised message that begins with a std_msgs/Header (XCDR1: a 4-byte
-    encapsulation header, whose second byte says the byte order, then stamp.sec and stamp.nanosec)."""
-    order = "<" if data[1] & 1 else ">"
-    sec, nanosec = struct.unpack_from(order + "iI", data, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
 def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]], Path, int]:
     """Run the graph for ``seconds`` of sim time; arrival times (monotonic s) per topic and stamp, bag, domain."""
     domain = random.SystemRandom().randint(100, 230)
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    from vs_common.stamps import serialized_stamp_ns
     from vs_tools.demo import graph_run, wait_sim_time
     from vs_runtime.interfaces import Image, PolygonStamped, TimeReference, TwistStamped
     from vs_runtime.ros import QoSProfile, ReliabilityPolicy
@@ -84,9 +76,10 @@ def run_graph(seconds: float, workdir: Path) -> tuple[dict[str, dict[int, float]
     def note(kind: str, stamp=stamp_ns):
         def callback(msg) -> None:
             now, wall = time.monotonic(), time.time()  # first thing: what follows must not count
-            arrivals[kind].setdefault(stamp(msg), now)
+            key = stamp(msg)
+            arrivals[kind].setdefault(key, now)
             if kind == "cmd":
-                arrivals["cmd_wall"].setdefault(stamp_ns(msg), wall)
+                arrivals["cmd_wall"].setdefault(key, wall)
         return callback
 
     def on_frame_time(msg) -> None:

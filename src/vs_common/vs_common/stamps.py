@@ -6,12 +6,28 @@ in the node that reads it, never an exception out of its callback.
 """
 from __future__ import annotations
 
+import struct
+
 NS_PER_S = 1_000_000_000
+_CDR_STAMP = {True: struct.Struct("<iI"), False: struct.Struct(">iI")}  # by the encapsulation's little-endian bit
 
 
 def stamp_ns(stamp) -> int:
     """Nanoseconds of a builtin_interfaces/Time; ValueError naming the fault if it is not a valid time."""
-    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    return _checked_ns(int(stamp.sec), int(stamp.nanosec))
+
+
+def serialized_stamp_ns(data: bytes) -> int:
+    """:func:`stamp_ns` of the header of a serialised message that begins with a std_msgs/Header, as a raw
+    subscription hands it over (CDR: a 4-byte encapsulation header, whose second byte gives the byte order,
+    then stamp.sec and stamp.nanosec), without deserialising the rest (an image's megabytes)."""
+    if len(data) < 12:
+        raise ValueError(f"{len(data)} bytes hold no serialised header stamp (12 needed)")
+    sec, nanosec = _CDR_STAMP[bool(data[1] & 1)].unpack_from(data, 4)
+    return _checked_ns(sec, nanosec)
+
+
+def _checked_ns(sec: int, nanosec: int) -> int:
     if sec < 0:
         raise ValueError(f"stamp sec {sec} is negative")
     if not 0 <= nanosec < NS_PER_S:
